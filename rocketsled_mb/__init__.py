@@ -1,0 +1,1 @@
+"""rocketsled_mb: rigid-flexible multibody simulation of rocket-propelled sleds on MuJoCo."""
