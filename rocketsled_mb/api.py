@@ -21,7 +21,7 @@ def write_model(s: sc.Scenario, out_xml) -> dict:
     return mdl.write_outputs(s, Path(out_xml), basis)
 
 
-def simulate(s: sc.Scenario, duration: float | None = None, progress: bool | None = False) -> RunResult:
+def run(s: sc.Scenario, duration: float | None = None, progress: bool | None = False) -> RunResult:
     """Run a scenario headless; channels as arrays in the result."""
     return Simulation(s).run(duration=duration, progress=progress)
 

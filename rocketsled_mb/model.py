@@ -202,11 +202,13 @@ def build(s: Scenario, modal_basis=None) -> Built:
         b = getattr(s, sled)
         body = wb.add_body(name=sled, pos=[0, 0, 0])
         body.add_freejoint(name=f"{sled}/free")
-        mass, com, inertia = b.mass, list(b.com), list(b.inertia)
-        if sled == "driver" and modal_basis is not None:
-            mass, com = modal_basis.total_mass_kg, list(modal_basis.com_m)
-            inertia = list(np.diag(modal_basis.inertia_kg_m2))
-        body.mass, body.ipos, body.inertia = mass, com, inertia
+        if sled != "driver" or modal_basis is None:
+            body.mass, body.ipos, body.inertia = b.mass, list(b.com), list(b.inertia)
+        else:
+            from rocketsled_mb import flex
+            mass, com, J = flex.structure_properties(s, modal_basis)
+            body.mass, body.ipos = mass, list(com)
+            body.fullinertia = [J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]]
         body.explicitinertial = True
         L = b.x_front - b.x_back
         body.add_geom(name=f"{sled}/deck", type=mujoco.mjtGeom.mjGEOM_BOX,

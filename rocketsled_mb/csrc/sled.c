@@ -315,15 +315,20 @@ static Sled* sled_parse(const mjModel* m, int inst) {
     }
     if (nm > 0) {
       double* a;
+      // shapes only for bumpers acting on the (flexible) driver sled, in bumper order
+      int ndrv = 0;
+      for (int i = 0; i < s->nbumper; i++) ndrv += (s->bu[i].body_a == s->sled_body[0]);
       int cnt = parse_numbers(cfg(m, inst, "phi_bumpers"), &a);
-      if (cnt != 3 * nm * s->nbumper) {
-        mju_warning("rocketsled.sled: phi_bumpers has %d numbers, expected %d", cnt, 3 * nm * s->nbumper);
+      if (cnt != 3 * nm * ndrv) {
+        mju_warning("rocketsled.sled: phi_bumpers has %d numbers, expected %d", cnt, 3 * nm * ndrv);
         free(a); sled_free(s);
         return NULL;
       }
-      for (int i = 0; i < s->nbumper; i++) {
+      for (int i = 0, k = 0; i < s->nbumper; i++) {
+        if (s->bu[i].body_a != s->sled_body[0]) continue;
         s->bu[i].phi_a = (double*)malloc(sizeof(double) * 3 * nm);
-        memcpy(s->bu[i].phi_a, a + 3 * nm * i, sizeof(double) * 3 * nm);
+        memcpy(s->bu[i].phi_a, a + 3 * nm * k, sizeof(double) * 3 * nm);
+        k++;
       }
       free(a);
     }
