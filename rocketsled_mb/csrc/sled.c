@@ -467,6 +467,23 @@ static inline void cross3(const double a[3], const double b[3], double r[3]) {
   r[2] = a[0] * b[1] - a[1] * b[0];
 }
 
+// Generalised force of a wrench (force F and torque T, world frame, force acting at point p) on a
+// body: the transpose of the body Jacobian walked along the dof chain (what mj_applyFT computes,
+// without its scratch allocation; this runs ~20 times per step).
+static void apply_wrench(const mjModel* m, mjData* d, int body, const double F[3], const double T[3],
+                         const double p[3]) {
+  const double* c = d->subtree_com + 3 * m->body_rootid[body];
+  double r[3] = {p[0] - c[0], p[1] - c[1], p[2] - c[2]}, tau[3];
+  cross3(r, F, tau);
+  tau[0] += T[0]; tau[1] += T[1]; tau[2] += T[2];
+  int b = m->body_weldid[body];
+  if (m->body_dofnum[b] == 0) return;  // welded to the world
+  for (int i = m->body_dofadr[b] + m->body_dofnum[b] - 1; i >= 0; i = m->dof_parentid[i]) {
+    const double* cd = d->cdof + 6 * i;
+    d->qfrc_passive[i] += cd[0] * tau[0] + cd[1] * tau[1] + cd[2] * tau[2] + cd[3] * F[0] + cd[4] * F[1] + cd[5] * F[2];
+  }
+}
+
 // world position and velocity of a body-local point
 static void point_state(const mjModel* m, const mjData* d, int body, const double local[3], double p[3], double v[3]) {
   const double* R = d->xmat + 9 * body;
@@ -574,6 +591,7 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
   const int r = sl->rail;
   const double yc = s->rail_y[r], zc = s->rail_z[r];
   double pen_pred = 0.0;
+  double zr0[NPT], dzr0[NPT], yr0[NPT] = {0}, dyr0[NPT] = {0};
   for (int k = 0; k < NPT; k++) {
     double loc[3] = {sl->px[k], 0.0, sl->pz}, rr[3], w[3], v0[3];
     for (int c = 0; c < 3; c++) p0[k][c] = xb[c] + R[3 * c] * loc[0] + R[3 * c + 1] * loc[1] + R[3 * c + 2] * loc[2];
@@ -585,6 +603,8 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
     for (int c = 0; c < 3; c++) vo[k][c] = v0[c] - Js[c] * s_dot0 - Jh[k][c] * h_dot0;
     double zr, dzr;
     offtrack |= rail_eval(s, s->z[r], s->dz[r], p0[k][0], &zr, &dzr);
+    zr0[k] = zr + zc;
+    dzr0[k] = dzr;
     double dtop = zr + zc - p0[k][2], rtop = dzr * v0[0] - v0[2];
     double dhook = -dtop - s->vclear;
     double pt = fmax(dtop, dtop + rtop * s->dt), ph = fmax(dhook, dhook - rtop * s->dt);
@@ -592,6 +612,8 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
     if (s->guidance == 1) {
       double yr, dyr;
       offtrack |= rail_eval(s, s->y[r], s->dy[r], p0[k][0], &yr, &dyr);
+      yr0[k] = yr + yc;
+      dyr0[k] = dyr;
       double e = p0[k][1] - (yc + yr), re = v0[1] - dyr * v0[0];
       double pl = e - 0.5 * s->lclear, pr = -e - 0.5 * s->lclear;
       pen_pred = fmax(pen_pred, fmax(fmax(pl, pl + re * s->dt), fmax(pr, pr - re * s->dt)));
@@ -615,9 +637,10 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
         p[c] = p0[k][c] + vo[k][c] * tau + Js[c] * ds + Jh[k][c] * dh;
         v[c] = vo[k][c] + Js[c] * vs_ + Jh[k][c] * vh;
       }
-      double zr, dzr;
-      rail_eval(s, s->z[r], s->dz[r], p[0], &zr, &dzr);
-      zr += zc;
+      // within one step a point moves < 5 mm along the rail: its height and slope there are the
+      // step-start Hermite values, linearised (error z"·(v dt)^2/2 ~ 2e-8 m at 300 m/s, ~0.2 % of a 10 um penetration)
+      double dxk = p[0] - p0[k][0];
+      double zr = zr0[k] + dzr0[k] * dxk, dzr = dzr0[k];
       double dtop = zr - p[2], rtop = dzr * v[0] - v[2];
       double dhook = -dtop - s->vclear, rhook = -rtop;
       double ft = impact(dtop, rtop, s->k, s->e, s->c, s->dmax);
@@ -625,9 +648,8 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
       double F[3] = {0, 0, ft - fh};
       double fside = 0;
       if (s->guidance == 1) {
-        double yr, dyr;
-        rail_eval(s, s->y[r], s->dy[r], p[0], &yr, &dyr);
-        double e = p[1] - (yc + yr), re = v[1] - dyr * v[0];
+        double yr = yr0[k] + dyr0[k] * dxk, dyr = dyr0[k];
+        double e = p[1] - yr, re = v[1] - dyr * v[0];
         double fl = impact(e - 0.5 * s->lclear, re, s->k, s->e, s->c, s->dmax);
         double fr = impact(-e - 0.5 * s->lclear, -re, s->k, s->e, s->c, s->dmax);
         F[1] = fr - fl;
@@ -658,7 +680,18 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
   cross3(vel, rc, wc);
   for (int c = 0; c < 3; c++) vc[c] = vel[3 + c] + wc[c];
   double yr = 0, dyr = 0;
-  offtrack |= rail_eval(s, s->y[r], s->dy[r], pc[0], &yr, &dyr);
+  if (s->guidance == 0) {
+    // The planar pair guides along the track centreline's alignment (mean of both rails): each
+    // rail's own alignment would change the gauge, which a rigid sled held by bilateral guides
+    // cannot follow (the paper's planar pair has no alignment; gap guidance uses each rail's own).
+    double y2, dy2;
+    offtrack |= rail_eval(s, s->y[0], s->dy[0], pc[0], &yr, &dyr);
+    offtrack |= rail_eval(s, s->y[1], s->dy[1], pc[0], &y2, &dy2);
+    yr = 0.5 * (yr + y2);
+    dyr = 0.5 * (dyr + dy2);
+  } else {
+    offtrack |= rail_eval(s, s->y[r], s->dy[r], pc[0], &yr, &dyr);
+  }
   double fg = 0;
   if (s->guidance == 0) {
     double e = pc[1] - (yc + yr), re = vc[1] - dyr * vc[0];
@@ -679,7 +712,7 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
     cross3(rr, F, t);
     for (int c = 0; c < 3; c++) { Ftot[c] += F[c]; Ttot[c] += t[c]; Fcon[c] += F[c]; }
   }
-  mj_applyFT(m, d, Ftot, Ttot, xb, sl->body, d->qfrc_passive);
+  apply_wrench(m, d, sl->body, Ftot, Ttot, xb);
   if (sl->phi) {
     double Fxy[3] = {Fcon[0], Fcon[1] + fg, 0};  // transmitted through the pin (slider inertia neglected)
     modal_force(s, d, sl->phi, Fxy);
@@ -715,8 +748,8 @@ static double bumper_force(const mjModel* m, mjData* d, const Sled* s, const Bum
   double f = bu->k * delta + bu->c * rate;
   if (f <= 0) return 0.0;
   double Fa[3] = {-f, 0, 0}, Fb[3] = {f, 0, 0};
-  mj_applyFT(m, d, Fa, ZERO3, pa, bu->body_a, d->qfrc_passive);
-  if (bu->body_b >= 0) mj_applyFT(m, d, Fb, ZERO3, pb, bu->body_b, d->qfrc_passive);
+  apply_wrench(m, d, bu->body_a, Fa, ZERO3, pa);
+  if (bu->body_b >= 0) apply_wrench(m, d, bu->body_b, Fb, ZERO3, pb);
   if (bu->phi_a) modal_force(s, d, bu->phi_a, Fa);
   return f;
 }
@@ -782,7 +815,7 @@ static void sled_compute(const mjModel* m, mjData* d, int inst, int capability) 
   double F[3], p[3], v[3];
   for (int r = 0; r < 3; r++) F[r] = f * (R[3 * r] * s->thrust_axis[0] + R[3 * r + 1] * s->thrust_axis[1] + R[3 * r + 2] * s->thrust_axis[2]);
   point_state(m, d, s->thrust_body, s->thrust_point, p, v);
-  mj_applyFT(m, d, F, ZERO3, p, s->thrust_body, d->qfrc_passive);
+  apply_wrench(m, d, s->thrust_body, F, ZERO3, p);
   modal_force(s, d, s->thrust_phi, F);
   g[0] = f;
 
@@ -792,7 +825,7 @@ static void sled_compute(const mjModel* m, mjData* d, int inst, int capability) 
     point_state(m, d, dr->body, dr->point, p, v);
     double fd = drag_at(dr, v[0]);
     double Fd[3] = {v[0] > 0 ? -fd : (v[0] < 0 ? fd : 0), 0, 0};
-    mj_applyFT(m, d, Fd, ZERO3, p, dr->body, d->qfrc_passive);
+    apply_wrench(m, d, dr->body, Fd, ZERO3, p);
     modal_force(s, d, dr->phi, Fd);
     g[1 + i] = fd;
   }
