@@ -27,9 +27,27 @@ def run(s: sc.Scenario, duration: float | None = None, progress: bool | None = F
 
 
 def run_and_write(s: sc.Scenario, out_dir, record: bool = True, plots: bool = True, progress=None):
-    """Simulate and write summary.json, timeseries.csv, plots (and the recording): (result, summary)."""
-    result = Simulation(s).run(progress=progress)
-    summary = report.write_run(result, out_dir, plots=plots)
+    """Simulate and write everything of the run into out_dir: (result, summary).
+
+    summary.json, timeseries.csv, plots (PNG), recording.rrd (rerun, unless record=False) and, with
+    a flexible driver sled, its deformed shapes and load export at the 4 instants of largest strain
+    energy. The summary reports the recording's share of the wall time and its size.
+    """
+    sim = Simulation(s)
+    result = sim.run(progress=progress)
+    extra = {}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if record and len(result.time) > 1:
+        from rocketsled_mb import record as rec
+        info = rec.write_recording(result, sim, out / "recording.rrd")
+        extra["recording"] = {"path": info["path"], "bytes": info["bytes"], "wall_s": info["seconds"],
+                              "share_of_run_wall": info["seconds"] / max(result.wall_s, 1e-9),
+                              "bytes_per_simulated_s": info["bytes"] / max(result.sim_s, 1e-9)}
+    if sim.built.modal is not None and len(result.time) > 10:
+        from rocketsled_mb import flexout
+        extra["flex"] = flexout.write_flex_outputs(sim, result, out / "flex")
+    summary = report.write_run(result, out, plots=plots, extra=extra)
     return result, summary
 
 

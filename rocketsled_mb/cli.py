@@ -90,6 +90,16 @@ def main(argv=None) -> int:
     t.add_argument("--out", required=True, help="output folder")
     t.set_defaults(func=cmd_track)
 
+    from rocketsled_mb import compare, flexout, record
+    compare.add_compare_parser(sub)
+    record.add_replay_parser(sub)
+    flexout.add_modes_parser(sub)
+    try:
+        from rocketsled_mb import sweep
+        sweep.add_sweep_parser(sub)
+    except ImportError:  # the sweep module is optional until it lands
+        pass
+
     args = p.parse_args(argv)
     try:
         return args.func(args)

@@ -172,9 +172,14 @@ class ReferenceLaw:
     (see `from_spec`). `qfrc(m, d)` is one evaluation; `install()` makes it the mjcb_passive callback.
     """
 
-    def __init__(self, model, instance: int = 0, config: dict | None = None):
+    def __init__(self, model, instance: int = 0, config: dict | None = None, rail_in_substeps: str = "linearised"):
         import mujoco
         self._mj = mujoco
+        if rail_in_substeps not in ("linearised", "exact"):
+            raise ValueError(f"rail_in_substeps={rail_in_substeps!r}: 'linearised' (as the plugin) or 'exact'")
+        # within a step the plugin reads the rail as its step-start height and slope, linearised in the
+        # point's travel ('linearised'); 'exact' evaluates the Hermite table at every sub-step instead
+        self.rail_in_substeps = rail_in_substeps
         cfg = dict(config) if config is not None else plugin_config(model, instance)
         self.config = cfg
 
@@ -279,14 +284,14 @@ class ReferenceLaw:
         self.outputs = None   # outputs of the last installed-callback evaluation
 
     @classmethod
-    def from_spec(cls, spec, model=None, name: str = "sled") -> "ReferenceLaw":
+    def from_spec(cls, spec, model=None, name: str = "sled", **kw) -> "ReferenceLaw":
         """Configured from the `config` of the spec's plugin instance `name`; `model` defaults to spec.compile().
 
         For a model without the plugin: law = ReferenceLaw.from_spec(spec) before deleting the instance,
         or ReferenceLaw(model_without, config=config) with the config dict itself.
         """
         config = dict(spec.plugin(name).config)
-        return cls(model if model is not None else spec.compile(), config=config)
+        return cls(model if model is not None else spec.compile(), config=config, **kw)
 
     # ---------------------------------------------------------------- law pieces
 
@@ -406,6 +411,8 @@ class ReferenceLaw:
 
         zr, dzr, off = self._rail(self.tz, self.tdz, rail, p0[..., 0])
         offtrack |= off.any(axis=1)
+        linear = self.rail_in_substeps == "linearised"
+        zr0, dzr0 = zr + zc, dzr
         dtop = zr + zc - p0[..., 2]
         rtop = dzr * v0[..., 0] - v0[..., 2]
         dhook = -dtop - self.vclear
@@ -413,6 +420,7 @@ class ReferenceLaw:
         if self.guidance == 1:
             yr, dyr, off = self._rail(self.ty, self.tdy, rail, p0[..., 0])
             offtrack |= off.any(axis=1)
+            yr0, dyr0 = yr + yc, dyr
             e = p0[..., 1] - (yc + yr)
             re = v0[..., 1] - dyr * v0[..., 0]
             pl, pr = e - 0.5 * self.lclear, -e - 0.5 * self.lclear
@@ -435,15 +443,23 @@ class ReferenceLaw:
             tau = (n * h)[:, None, None]
             p = p0 + vo * tau + Js[:, None, :] * ds[:, None, None] + Jh * dh[:, None, None]
             v = vo + Js[:, None, :] * vs[:, None, None] + Jh * vh[:, None, None]
-            zr, dzr, _ = self._rail(self.tz, self.tdz, rail, p[..., 0])
-            zr = zr + zc
+            if linear:   # step-start height and slope, extrapolated along the point's travel
+                dxk = p[..., 0] - p0[..., 0]
+                zr, dzr = zr0 + dzr0 * dxk, dzr0
+            else:
+                zr, dzr, _ = self._rail(self.tz, self.tdz, rail, p[..., 0])
+                zr = zr + zc
             dtop_n, rtop_n = zr - p[..., 2], dzr * v[..., 0] - v[..., 2]
             dhook_n = -dtop_n - self.vclear
             ft, fh = self._impact(dtop_n, rtop_n), self._impact(dhook_n, -rtop_n)
             Fy, fside = zero, zero
             if self.guidance == 1:
-                yr, dyr, _ = self._rail(self.ty, self.tdy, rail, p[..., 0])
-                e = p[..., 1] - (yc + yr)
+                if linear:
+                    yr, dyr = yr0 + dyr0 * dxk, dyr0
+                    e = p[..., 1] - yr
+                else:
+                    yr, dyr, _ = self._rail(self.ty, self.tdy, rail, p[..., 0])
+                    e = p[..., 1] - (yc + yr)
                 re = v[..., 1] - dyr * v[..., 0]
                 fl = self._impact(e - 0.5 * self.lclear, re)
                 fr = self._impact(-e - 0.5 * self.lclear, -re)
@@ -474,7 +490,13 @@ class ReferenceLaw:
         rc = R[:, :, 2] * self.pz
         pc = xb + rc
         vc = vel[:, 3:] + _cross(vel[:, :3], rc)
-        yr, dyr, off = self._rail(self.ty, self.tdy, self.rail, pc[:, 0])
+        if self.guidance == 0:
+            # planar guidance follows the track centreline's alignment (the mean of both rails)
+            y0, dy0, off0 = self._rail(self.ty, self.tdy, np.zeros(ns, int), pc[:, 0])
+            y1, dy1, off1 = self._rail(self.ty, self.tdy, np.ones(ns, int), pc[:, 0])
+            yr, dyr, off = 0.5 * (y0 + y1), 0.5 * (dy0 + dy1), off0 | off1
+        else:
+            yr, dyr, off = self._rail(self.ty, self.tdy, self.rail, pc[:, 0])
         offtrack |= off
         fg = np.zeros(ns)
         if self.guidance == 0:

@@ -452,8 +452,8 @@ def _is_positive_definite(M: sp.csr_matrix) -> bool:
             return True
         except np.linalg.LinAlgError:
             return False
-    lo = spla.eigsh(M, k=1, which="SA", return_eigenvectors=False, tol=1e-8)[0]
-    hi = spla.eigsh(M, k=1, which="LA", return_eigenvectors=False, tol=1e-8)[0]
+    lo = spla.eigsh(M, k=1, which="SA", return_eigenvectors=False, tol=1e-8, v0=np.ones(M.shape[0]))[0]
+    hi = spla.eigsh(M, k=1, which="LA", return_eigenvectors=False, tol=1e-8, v0=np.ones(M.shape[0]))[0]
     return bool(lo > 1e-14 * hi)
 
 
@@ -646,7 +646,8 @@ def _lowest_modes(K, M, k: int):
     if k >= n - 1 or n <= 200:
         w, v = scipy.linalg.eigh(K.toarray(), M.toarray(), subset_by_index=[0, min(k, n) - 1])
         return w, v
-    w, v = spla.eigsh(K, k=k, M=M, sigma=_shift(K, M), which="LM")
+    # fixed start vector: ARPACK starts from a random one, which breaks bit-for-bit determinism
+    w, v = spla.eigsh(K, k=k, M=M, sigma=_shift(K, M), which="LM", v0=np.ones(K.shape[0]))
     order = np.argsort(w)
     return w[order], v[:, order]
 
@@ -774,7 +775,8 @@ def _craig_bampton(fe: FEModel, n_modes, f_max_hz, interface):
             if k >= len(i) - 1 or len(i) <= 200:
                 lam, v = scipy.linalg.eigh(Kii.toarray(), Mii.toarray(), subset_by_index=[0, k - 1])
             else:
-                lam, v = spla.eigsh(Kii.tocsr(), k=k, M=Mii, sigma=_shift(Kii, Mii), which="LM")
+                lam, v = spla.eigsh(Kii.tocsr(), k=k, M=Mii, sigma=_shift(Kii, Mii), which="LM",
+                                   v0=np.ones(Kii.shape[0]))
                 o = np.argsort(lam)
                 lam, v = lam[o], v[:, o]
             f = np.sqrt(np.abs(lam)) / (2 * np.pi)

@@ -355,6 +355,16 @@ def build(s: Scenario, modal_basis=None) -> Built:
         for c in CORNERS:
             comp, _ = static[(sled, c)]
             qpos[model.joint(f"{sled}/pins_{c}/slide").qposadr[0]] = comp
+    if modal_basis is not None:
+        # the driver sled rests deflected by its pin reactions (gravity itself, a uniform field,
+        # excites no mean-axis mode): q = Phi_pin_z^T W / w^2, and the slipper springs follow u_pin
+        w2 = (2 * math.pi * np.asarray(modal_basis.freq_hz)) ** 2
+        phiz = {c: modal_basis.node_phi(f"pin_{c}")[2] for c in CORNERS}
+        q = sum(phiz[c] * static[("driver", c)][0] * sl.compliance_stiffness for c in CORNERS) / w2
+        for j, name in enumerate(mode_names):
+            qpos[model.joint(name).qposadr[0]] = q[j]
+        for c in CORNERS:
+            qpos[model.joint(f"driver/pins_{c}/slide").qposadr[0]] += float(phiz[c] @ q)
     spec.add_key(name="rest", qpos=qpos.tolist(), time=0.0)
     return Built(spec=spec, profile=prof, thrust_breaks=breaks, thrust_coef=coef, modal=modal_basis,
                  initial_qpos=qpos)

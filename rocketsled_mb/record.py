@@ -85,6 +85,7 @@ TIMELINE = "sim_time"
 DEFAULT_TRACK_EXAGGERATION = 200.0
 DEFAULT_MODE_EXAGGERATION = 100.0
 DEFAULT_FORCE_SCALE = 1e-5          # m of arrow per N: 1 m per 100 kN
+SNAPSHOT_FORCE_SCALE = 5e-5        # m per N in the PNG: 1 m per 20 kN (arrows under the decks need length)
 DEFAULT_SCENE_RATE = 2000.0         # Hz of the 3D scene (the plots keep every output sample)
 MARGIN_BEHIND_M = 5.0               # track drawn behind the driver's rear and ahead of the product's front
 MARGIN_AHEAD_M = 10.0
@@ -292,7 +293,8 @@ def contact_arrows(sim, result, idx, site_pos, site_display, force_scale):
                 elif kind == "hook":
                     vec_dir[:, slot, 2] = -1.0
                 else:
-                    yr, _ = prof.evaluate(rail, "y", site_pos[:, k, 0])
+                    xs = np.clip(site_pos[:, k, 0], prof.x0, prof.x0 + prof.length)   # a partial run may end off the table
+                    yr, _ = prof.evaluate(rail, "y", xs)
                     e = site_pos[:, k, 1] - (yc + yr)
                     vec_dir[:, slot, 1] = -np.sign(e)
     mask = force > 0
@@ -466,7 +468,7 @@ def write_recording(result, sim, path, exaggerate_track: float = DEFAULT_TRACK_E
     ann = [rr.AnnotationInfo(id=contact_slot(si, kind, pt), label=f"{nm} {kind} {pt}", color=KIND_COLORS[kind])
            for si, nm in enumerate(sliders) for kind in KINDS for pt in POINTS]
     rec.log("world/contacts", rr.AnnotationContext(ann), static=True)
-    rec.log(names["contacts"], rr.Arrows3D.from_fields(radii=0.012), static=True)
+    rec.log(names["contacts"], rr.Arrows3D.from_fields(radii=0.012, show_labels=False), static=True)
     rec.send_columns(names["contacts"], indexes=[t_scene],
                      columns=rr.Arrows3D.columns(origins=origins.astype(np.float32), vectors=vectors.astype(np.float32),
                                                  class_ids=cls.astype(np.uint16)).partition(lengths=lengths))
@@ -668,7 +670,7 @@ def _snapshot_state(sim, result, index):
     return index, d
 
 
-def _snapshot_caption(sim, result, index) -> str:
+def _snapshot_caption(sim, result, index, force_scale=None) -> str:
     s = sim.scenario
     ch = result.channels
     ref = s.reference_accelerometer
@@ -676,11 +678,13 @@ def _snapshot_caption(sim, result, index) -> str:
     key = f"accel.{ref}.vertical"
     if key in ch:
         txt += f"   {ref} vertical {ch[key].data[index]:+.1f} g (raw)"
+    if force_scale:
+        txt += f"   contact force arrows: 1 m per {1.0 / force_scale / 1e3:g} kN"
     return txt
 
 
 def render_snapshot(sim, result, index: int, path, width: int = 1280, height: int = 720,
-                    backend: str = "auto", force_scale: float = DEFAULT_FORCE_SCALE) -> dict:
+                    backend: str = "auto", force_scale: float = SNAPSHOT_FORCE_SCALE) -> dict:
     """PNG of the sleds on the rails at sample `index` (true scale), offscreen; returns {"path", "backend"}.
 
     backend "auto": MuJoCo's renderer on an EGL (then OSMesa) context when headless, the default
@@ -725,9 +729,10 @@ def _render_mujoco(sim, result, index, d, ctx, width, height, force_scale):
         xc = xd + 0.5 * (s.driver.x_back + s.product.x_front)
         cam.lookat[:] = [xc, 0.0, 0.35]
         cam.distance = 1.35 * (s.product.x_front - s.driver.x_back)
-        cam.azimuth, cam.elevation = -125.0, -16.0
+        cam.azimuth, cam.elevation = -120.0, -9.0
         opt = mujoco.MjvOption()
         mujoco.mjv_updateScene(m, d, opt, None, cam, mujoco.mjtCatBit.mjCAT_ALL, scn)
+        scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0     # the shadow map is too coarse for a 100 m scene
         # ground, sleepers (true scale, drawing only) and contact-force arrows
         prof = sim.built.profile
         half, h = 0.5 * s.track.gauge, s.track.rail_head_height
@@ -754,25 +759,35 @@ def _render_mujoco(sim, result, index, d, ctx, width, height, force_scale):
                         g = scn.geoms[scn.ngeom]
                         mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
                                             np.array([c / 255 for c in KIND_COLORS[kind]], np.float32))
-                        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, 0.015, p,
+                        mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, 0.02, p,
                                              p + np.array([0, 0, sign * f * force_scale]))
                         scn.ngeom += 1
+        # slippers see-through so the contact arrows at their shoe edges show
+        slider_geoms = {m.geom(f"{nm}").id for nm in slider_names()}
+        for k in range(scn.ngeom):
+            g = scn.geoms[k]
+            if int(g.objtype) == int(mujoco.mjtObj.mjOBJ_GEOM) and int(g.objid) in slider_geoms:
+                g.rgba[3] = 0.35
         vp = mujoco.MjrRect(0, 0, width, height)
         mujoco.mjr_render(vp, scn, con)
-        mujoco.mjr_overlay(mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_TOPLEFT, vp,
-                           _snapshot_caption(sim, result, index), "", con)
         rgb = np.empty((height, width, 3), np.uint8)
         depth = np.empty((height, width), np.float32)
         mujoco.mjr_readPixels(rgb, depth, vp, con)
+        mujoco.mjr_overlay(mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_TOPLEFT, vp,
+                           _snapshot_caption(sim, result, index, force_scale), "", con)
+        text = np.empty((height, width, 3), np.uint8)
+        mujoco.mjr_readPixels(text, None, vp, con)
     finally:
         con.free()
-    rgb = rgb[::-1].copy()
-    sky = depth[::-1] >= 1.0 - 1e-7
-    grad = np.linspace(1.0, 0.0, height)[:, None]
+    # sky where nothing was drawn (far plane) and the caption left the pixel alone
+    sky = (depth >= 1.0 - 1e-7) & np.all(text == rgb, axis=-1)
+    out = text[::-1].copy()
+    sky = sky[::-1]
+    grad = np.linspace(1.0, 0.0, height)[:, None, None]
     top, bottom = np.array([120, 160, 210]), np.array([215, 228, 240])
-    bg = (grad[..., None] * top + (1 - grad[..., None]) * bottom).astype(np.uint8)
-    rgb[sky] = np.broadcast_to(bg, rgb.shape)[sky]
-    return rgb
+    bg = np.broadcast_to((grad * top + (1 - grad) * bottom).astype(np.uint8), out.shape)
+    out[sky] = bg[sky]
+    return out
 
 
 def _render_matplotlib(sim, result, index, d, path, width, height):
@@ -798,9 +813,9 @@ def _render_matplotlib(sim, result, index, d, path, width, height):
         z, _ = sim.built.profile.evaluate(rail, "z", xs)
         ax.plot(xs, np.full_like(xs, yc), z, color="0.4", lw=2)
     ax.set_xlim(xs[0], xs[-1])
-    span = xs[-1] - xs[0]
-    ax.set_ylim(-span / 2, span / 2)
-    ax.set_zlim(-span / 4, span / 4)
+    ax.set_ylim(-half - 0.6, half + 0.6)
+    ax.set_zlim(-0.3, 1.2)
+    ax.set_box_aspect((xs[-1] - xs[0], 2 * half + 1.2, 1.5), zoom=1.4)
     ax.view_init(elev=16, azim=-125)
     ax.set_title(_snapshot_caption(sim, result, index))
     ax.set_axis_off()

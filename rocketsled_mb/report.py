@@ -22,10 +22,28 @@ def _versions() -> dict:
             "scipy": scipy.__version__, "python": platform.python_version()}
 
 
-def _peaks(x: np.ndarray, fs: float, cfc) -> float:
+def _peaks(x: np.ndarray, fs: float, cfc) -> float | None:
+    """Peak |x| after the filter; None where it cannot be computed (a partial run too short, or NaN)."""
+    x = x[np.isfinite(x)]
     if x.size < 8:
-        return float("nan")
+        return None
     return float(signals.peaks(x, fs=fs, cfc=cfc))
+
+
+def _finite_max(x: np.ndarray, default=None):
+    x = x[np.isfinite(x)]
+    return float(np.max(x)) if x.size else default
+
+
+def _json_safe(obj):
+    """NaN/inf -> null so summary.json is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
 
 
 def summarize(result) -> dict:
@@ -48,10 +66,12 @@ def summarize(result) -> dict:
     sliders = [f"{sl}/slider_{c}" for sl in mdl.SLEDS for c in mdl.CORNERS]
     fmax, pmax, who = 0.0, 0.0, ""
     for n in sliders:
-        f = float(np.max(ch[f"{n}.normal_top"].data + ch[f"{n}.normal_hook"].data + ch[f"{n}.normal_side"].data))
+        f = _finite_max(ch[f"{n}.normal_top"].data + ch[f"{n}.normal_hook"].data + ch[f"{n}.normal_side"].data, 0.0)
         if f > fmax:
             fmax, who = f, n
-        pmax = max(pmax, float(np.max(ch[f"{n}.penetration"].data)))
+        pmax = max(pmax, _finite_max(ch[f"{n}.penetration"].data, 0.0))
+    speed, x = ch["driver.speed"].data, ch["driver.x"].data
+    n = speed.size
     return {
         "scenario": s.name,
         "source": s.source,
@@ -72,13 +92,13 @@ def summarize(result) -> dict:
         "peaks_g_raw": per[ref]["raw"],
         "peaks_g_cfc600": per[ref]["cfc600"],
         "accelerometers": per,
-        "final_speed_mps": float(ch["driver.speed"].data[-1]),
-        "max_speed_mps": float(np.max(ch["driver.speed"].data)),
-        "distance_m": float(ch["driver.x"].data[-1] - ch["driver.x"].data[0]),
+        "final_speed_mps": float(speed[-1]) if n else None,
+        "max_speed_mps": _finite_max(speed),
+        "distance_m": float(x[-1] - x[0]) if n else None,
         "max_slipper_force_N": fmax,
         "max_slipper_force_at": who,
         "max_penetration_m": max(pmax, 0.0),
-        "max_thrust_N": float(np.max(ch["loads.thrust"].data)),
+        "max_thrust_N": _finite_max(ch["loads.thrust"].data),
         "versions": _versions(),
     }
 
@@ -108,34 +128,39 @@ def read_timeseries(path) -> dict[str, np.ndarray]:
     return {h.rsplit(" [", 1)[0]: data[:, i] for i, h in enumerate(header)}
 
 
-def write_run(result, out_dir, plots: bool = True) -> dict:
-    """Everything of a run into out_dir: summary.json, timeseries.csv, plots (PNG)."""
+def write_run(result, out_dir, plots: bool = True, extra: dict | None = None) -> dict:
+    """Everything of a run into out_dir: summary.json, timeseries.csv, plots (PNG); `extra` joins the summary."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(result)
+    summary.update(extra or {})
     write_timeseries(result, out / "timeseries.csv")
     files = {"timeseries": str(out / "timeseries.csv"), "summary": str(out / "summary.json")}
     if plots:
         from rocketsled_mb import plots as pl
         files.update(pl.run_plots(result, out))
     summary["files"] = files
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    _atomic_write(out / "summary.json", json.dumps(_json_safe(summary), indent=2) + "\n")
     return summary
 
 
 def summary_table(summary: dict) -> str:
     """A short human-readable table of a run summary."""
+    def f(v, fmt, scale=1.0):
+        return "n/a" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v * scale, fmt)
     p = summary["peaks_g"]
     rows = [
         ("scenario", summary["scenario"]),
-        ("simulated / wall", f"{summary['duration_s']:.3f} s / {summary['wall_s']:.1f} s "
-                             f"({summary['realtime_factor']:.2f}x real time)"),
+        ("simulated / wall", f"{f(summary['duration_s'], '.3f')} s / {f(summary['wall_s'], '.1f')} s "
+                             f"({f(summary['realtime_factor'], '.2f')}x real time)"),
         (f"peaks at '{summary['reference_accelerometer']}' ({summary['filter']})",
-         f"vertical {p['vertical']:.1f} g, lateral {p['lateral']:.1f} g, longitudinal {p['longitudinal']:.1f} g"),
-        ("raw / CFC600 vertical", f"{summary['peaks_g_raw']['vertical']:.0f} g / {summary['peaks_g_cfc600']['vertical']:.0f} g"),
-        ("final speed, distance", f"{summary['final_speed_mps']:.1f} m/s, {summary['distance_m']:.1f} m"),
-        ("max slipper force", f"{summary['max_slipper_force_N'] / 1e3:.0f} kN ({summary['max_slipper_force_at']})"),
-        ("max penetration", f"{summary['max_penetration_m'] * 1e3:.3f} mm"),
+         f"vertical {f(p['vertical'], '.1f')} g, lateral {f(p['lateral'], '.1f')} g, "
+         f"longitudinal {f(p['longitudinal'], '.1f')} g"),
+        ("raw / CFC600 vertical", f"{f(summary['peaks_g_raw']['vertical'], '.0f')} g / "
+                                  f"{f(summary['peaks_g_cfc600']['vertical'], '.0f')} g"),
+        ("final speed, distance", f"{f(summary['final_speed_mps'], '.1f')} m/s, {f(summary['distance_m'], '.1f')} m"),
+        ("max slipper force", f"{f(summary['max_slipper_force_N'], '.0f', 1e-3)} kN ({summary['max_slipper_force_at']})"),
+        ("max penetration", f"{f(summary['max_penetration_m'], '.3f', 1e3)} mm"),
     ]
     if summary.get("error"):
         rows.append(("STOPPED", summary["error"]))

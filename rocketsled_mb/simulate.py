@@ -20,7 +20,7 @@ from rocketsled_mb.errors import SimulationError
 from rocketsled_mb.scenario import Scenario
 
 G0 = 9.80665
-MAX_PENETRATION_M = 5e-3   # deeper than this is a wedged or broken model, not a result (REFERENCE §2)
+MAX_PENETRATION_M = 5e-3   # deeper than this (or 3x the rest penetration) is a wedged or broken model (REFERENCE §2)
 MAX_HEAVE_M = 0.05         # a sled this far off its rest height has left the rail
 
 
@@ -86,6 +86,7 @@ class Simulation:
         """Simulate from rest; returns channels sampled at the scenario's output rate."""
         s = self.scenario
         m, d = self.model, self.data
+        self.reset()
         duration = s.run.duration if duration is None else duration
         every = int(round(1.0 / (s.run.output_rate * s.run.dt)))
         n_out = int(math.floor(duration / (every * s.run.dt) + 1e-9)) + 1
@@ -101,6 +102,10 @@ class Simulation:
         off_idx = nsl * len(contact.SLIDER_FIELDS) + 6
         dz_adr = self.free_adr["driver"][0] + 2
         z0 = d.qpos[dz_adr]
+        mujoco.mj_forward(m, d)
+        pen_limit = max(MAX_PENETRATION_M, 3.0 * float(np.max(d.plugin_state[pen_idx])))
+        badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
+        n_bad0 = d.warning[badqacc].number
         error = None
         t_wall = time.perf_counter()
         last_print = 0.0
@@ -121,9 +126,13 @@ class Simulation:
                     raise SimulationError(f"t = {tt[i]:.6f} s: the state became non-finite (NaN)")
                 pens = pst[i, pen_idx]
                 k = int(np.argmax(pens))
-                if pens[k] > MAX_PENETRATION_M:
+                if pens[k] > pen_limit:
                     raise SimulationError(f"t = {tt[i]:.6f} s: slipper {self.sliders[k]} penetration "
-                                          f"{pens[k] * 1e3:.2f} mm > {MAX_PENETRATION_M * 1e3:.0f} mm (wedged or diverging)")
+                                          f"{pens[k] * 1e3:.2f} mm > {pen_limit * 1e3:.1f} mm (wedged or diverging)")
+                if d.warning[badqacc].number != n_bad0:
+                    # MuJoCo reset the state after a non-finite acceleration: the run is void from here
+                    raise SimulationError(f"t = {tt[i]:.6f} s: the integration diverged (non-finite acceleration, "
+                                          f"MuJoCo reset the state); reduce run.dt")
                 if abs(qpos[i, dz_adr] - z0) > MAX_HEAVE_M:
                     raise SimulationError(f"t = {tt[i]:.6f} s: driver sled heave {qpos[i, dz_adr] - z0:+.3f} m: it left the rail")
                 if pst[i, off_idx] != 0:
@@ -139,7 +148,7 @@ class Simulation:
             error = str(e)
             n_out = i + 1
         except KeyboardInterrupt:
-            error = f"interrupted at t = {tt[i]:.6f} s"
+            error = f"interrupted at t = {d.time:.6f} s"
             n_out = i
         wall = time.perf_counter() - t_wall
         if progress:
