@@ -10,9 +10,11 @@ acceleration of the sled excites none. Neglected: the inertia coupling of large 
 with the modes (centrifugal/gyroscopic terms, tiny at sled angular rates), the geometric
 stiffening by axial load, and the x/y deflection at the pins moving the slippers (x/y pin forces
 still excite the modes one-way).
-The rocket is a rigid MuJoCo body fixed to the driver sled (Fixed-D-R); in the FE it is a lumped
-mass at its centre of mass so the mode shapes include it, and it is removed again from the rigid
-properties the driver body carries, so nothing is counted twice.
+The rocket, the pins and the slippers are rigid MuJoCo bodies; in the FE they are lumped masses
+(at the rocket's centre of mass and at the pin nodes) so the mode shapes include them, and they are
+removed again from the rigid properties the driver body carries, so nothing is counted twice. The
+slipper's lumped mass also moves vertically with the pin node in the mode shapes although the real
+slipper sits on its compliance spring (30 kg against ~1600 kg: neglected).
 """
 from __future__ import annotations
 
@@ -50,11 +52,20 @@ def named_points(s: Scenario) -> dict[str, tuple[float, float, float]]:
     return pts
 
 
+def rigid_lumps(s: Scenario) -> list[tuple[str, float]]:
+    """Rigid MuJoCo bodies lumped into the FE for the mode shapes only: the rocket, and at each pin
+    its pin and slipper (their inertia is then part of the modal body in x and y, so the x/y forces
+    the plugin hands to the modes at the pins are the rail's forces on the slipper)."""
+    from rocketsled_mb import model as mdl
+    per_pin = mdl.slipper_mass(s) + mdl.pin_mass(s)
+    return [("rocket", s.rocket.mass)] + [(f"pin_{c}", per_pin) for c in CORNERS]
+
+
 def frame_spec(s: Scenario, equipment_kg: float = 0.0) -> modal.FrameSpec:
     f = s.flex
     d = s.driver
     cross = tuple(f.cross_x) if f.cross_x else (d.x_back, d.slipper_x[0], 0.5 * sum(d.slipper_x), d.slipper_x[1], d.x_front)
-    lumped = [("rocket", s.rocket.mass)]
+    lumped = list(rigid_lumps(s))
     if equipment_kg > 0:
         lumped.append(("equipment", equipment_kg))
     return modal.FrameSpec(
@@ -105,13 +116,16 @@ def driver_modes(s: Scenario) -> modal.ModalBasis:
 
 
 def structure_properties(s: Scenario, basis: modal.ModalBasis) -> tuple[float, np.ndarray, np.ndarray]:
-    """Mass [kg], com (3,) [m] and inertia (3,3) about it [kg·m²] of the FE without the rocket's point mass."""
+    """Mass [kg], com (3,) [m] and inertia (3,3) about it [kg·m²] of the FE without the rigid lumps
+    (rocket, pins and slippers are MuJoCo bodies of their own: nothing is counted twice)."""
     M, com, J = basis.total_mass_kg, np.asarray(basis.com_m, float), np.asarray(basis.inertia_kg_m2, float)
-    mr, rr = s.rocket.mass, np.asarray(s.rocket.com, float)
-    ms = M - mr
-    cs = (M * com - mr * rr) / ms
+    pts = named_points(s)
+    lumps = [(m, np.asarray(pts[name], float)) for name, m in rigid_lumps(s)]
+    ml = sum(m for m, _ in lumps)
+    ms = M - ml
+    cs = (M * com - sum(m * r for m, r in lumps)) / ms
 
     def shift(m, d):
         return m * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
-    Js = J - shift(mr, rr - com) - shift(ms, cs - com)
+    Js = J - sum(shift(m, r - com) for m, r in lumps) - shift(ms, cs - com)
     return ms, cs, Js

@@ -31,7 +31,7 @@ from rocketsled_mb import model as mdl
 from rocketsled_mb.errors import InputError
 from rocketsled_mb.scenario import Scenario
 
-__all__ = ["modes_table", "measure_free_vibration", "free_vibration_model", "format_modes_table",
+__all__ = ["modes_table", "measure_free_vibration", "free_vibration_model", "release", "format_modes_table",
            "add_modes_parser", "cmd_modes", "driver_loads", "write_flex_outputs"]
 
 RELEASE_AMPLITUDE = 1e-4   # m·kg^0.5: initial modal deflection of a release (the model is linear in it)
@@ -53,7 +53,14 @@ def free_vibration_model(s: Scenario, basis: modal.ModalBasis | None = None):
     """
     if basis is None:
         basis = flex.driver_modes(s)
-    built = mdl.build(s, basis)
+    try:
+        built = mdl.build(s, basis)
+    except ValueError as e:   # the native plugin refused the modal configuration (e.g. too many modes)
+        msg = " ".join(str(e).split())
+        if "rocketsled.sled" not in msg:
+            raise
+        raise InputError("flex.n_modes", basis.n_modes,
+                         f"a mode count the native plugin accepts ({msg})") from None
     spec = built.spec
     spec.delete(spec.plugin("sled"))
     spec.option.gravity = [0.0, 0.0, 0.0]

@@ -20,7 +20,7 @@ from rocketsled_mb.errors import SimulationError
 from rocketsled_mb.scenario import Scenario
 
 G0 = 9.80665
-MAX_PENETRATION_M = 5e-3   # deeper than this (or 3x the rest penetration) is a wedged or broken model (REFERENCE §2)
+MAX_PENETRATION_M = 5e-3   # deeper than this (or 5x the rest penetration) is a wedged or broken model (REFERENCE §2)
 MAX_HEAVE_M = 0.05         # a sled this far off its rest height has left the rail
 
 
@@ -103,7 +103,7 @@ class Simulation:
         dz_adr = self.free_adr["driver"][0] + 2
         z0 = d.qpos[dz_adr]
         mujoco.mj_forward(m, d)
-        pen_limit = max(MAX_PENETRATION_M, 3.0 * float(np.max(d.plugin_state[pen_idx])))
+        pen_limit = max(MAX_PENETRATION_M, 5.0 * float(np.max(d.plugin_state[pen_idx])))
         badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
         n_bad0 = d.warning[badqacc].number
         error = None

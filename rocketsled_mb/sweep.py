@@ -160,7 +160,7 @@ def _hash(obj) -> str:
 
 def _motor_path(sw: Sweep, value) -> Path:
     p = Path(value)
-    return p if p.is_absolute() else (Path(sw.source).resolve().parent / p)
+    return p if p.is_absolute() else (Path(sw.source).resolve().parent / p).resolve()
 
 
 def _assign(raw: dict, key: str, value) -> None:
@@ -752,14 +752,18 @@ def run_sweep(sweep: Sweep, out_dir, *, workers: int | None = None, engine: str 
     return res
 
 
+def _num(x, digits=2) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+
+
 def _case_line(n, total, case: Case, rec: dict) -> str:
     what = ", ".join(f"{k}={v}" for k, v in case.params.items())
     what = f"{what}, seed {case.seed}" if what else f"seed {case.seed}"
     if rec["status"] == "ok":
         s = rec["summary"]
         p = s["peaks_g"]
-        tail = (f"vertical {p['vertical']:.2f} g, longitudinal {p['longitudinal']:.2f} g, "
-                f"{s['final_speed_mps']:.1f} m/s, wall {s['wall_s']:.1f} s")
+        tail = (f"vertical {_num(p.get('vertical'))} g, longitudinal {_num(p.get('longitudinal'))} g, "
+                f"{_num(s.get('final_speed_mps'), 1)} m/s, wall {_num(s.get('wall_s'), 1)} s")
     else:
         tail = f"FAILED: {rec['error']}"
     return f"[{n}/{total}] {rec['case']} ({what}): {tail}"

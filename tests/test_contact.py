@@ -233,22 +233,27 @@ def test_twin_installed_as_passive_callback_replaces_the_plugin():
         contact.ReferenceLaw.uninstall()
 
 
-def test_exact_rail_within_a_step_differs_from_the_plugin_by_little():
-    """The plugin linearises the rail over a step (height and slope of the step start). On the irregular rail at
-    speed that moves the force by more than round-off: the exact Hermite evaluation is a different law. This pins
-    down the size of the difference (the twin's 'exact' mode is the reference): < 5 % of the total normal force."""
+@pytest.mark.xfail(strict=True, reason="sled.c's sub-step loop reads the rail as the step-start height and slope extrapolated "
+                   "linearly; the frozen slope enters the damping rate (c·z''·v²·τ): at 150-280 m/s on the irregular rail "
+                   "per-slipper normal forces differ from the exact Hermite rail by up to 1.4 % (along the reference run: "
+                   "summed normal force 1 % at 140 m/s, 2.5 % at 230 m/s, qfrc up to 9 %); extrapolating with the Hermite "
+                   "z'' of the step start too brings this below 1e-5")
+def test_plugin_rail_within_a_step_is_the_exact_rail():
+    """The plugin against the twin evaluating the Hermite rail at every sub-step (the law as documented: 'read at each
+    contact point's own track position'): per-slipper normal force within 0.1 % on the irregular rail at speed."""
     built, m = reference_model()
-    lin, exact = contact.ReferenceLaw(m), contact.ReferenceLaw(m, rail_in_substeps="exact")
+    exact = contact.ReferenceLaw(m, rail_in_substeps="exact")
     rng = np.random.default_rng(7)
     d = mujoco.MjData(m)
-    rel = []
-    for _ in range(6):
-        make_state(m, d, built, lin, rng, scale=0.2, x=rng.uniform(40, 300), v=rng.uniform(150, 280), on_rail=True)
+    worst = 0.0
+    for _ in range(8):
+        make_state(m, d, built, exact, rng, scale=0.2, x=rng.uniform(40, 300), v=rng.uniform(150, 280), on_rail=True)
         mujoco.mj_forward(m, d)
-        (_, ol), (_, oe) = lin.qfrc(m, d), exact.qfrc(m, d)
-        nl, ne = (o[:160].reshape(8, 20)[:, 0].sum() for o in (ol, oe))
-        rel.append(abs(nl - ne) / ne)
-    assert max(rel) < 0.05, rel
+        plugin = d.plugin_state[:160].reshape(8, 20)[:, 0]
+        ref = exact.qfrc(m, d)[1][:160].reshape(8, 20)[:, 0]
+        loaded = ref > 1e-2 * ref.max()
+        worst = max(worst, float(np.max(np.abs(plugin[loaded] / ref[loaded] - 1))))
+    assert worst < 1e-3, worst
 
 
 # ------------------------------------------------------------------------------------------------

@@ -302,8 +302,8 @@ def test_mean_axes_uniform_acceleration_excites_no_mode_in_mujoco(raw_reference,
     (spectrum 'none') and frictionless, and the field acts on every body of the driver tree (sled,
     rocket, pins, slippers: m_i·a at each com, like gravity along x), so no joint, spring or guide
     force changes. What is left is the uniform body force itself, whose modal force Φᵀ(Mψa) is zero
-    by mean axes. A baseline run without the field (the rest state rings: the modes start undeflected
-    under the gravity sag) is subtracted. Bound: max |Δq| < 1e-6 of the static modal response to the
+    by mean axes. A baseline run without the field is subtracted (whatever the rest state does, e.g.
+    the contacts settling, is common to both runs). Bound: max |Δq| < 1e-6 of the static modal response to the
     same total force at the thrust node, Φᵀ F/ω². Control: the same field on the FE side, and the
     thrust itself (a point load) with the same bookkeeping, which must excite the modes.
     """

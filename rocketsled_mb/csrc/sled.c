@@ -259,16 +259,18 @@ static Sled* sled_parse(const mjModel* m, int inst) {
   if (name_ids(m, cfg(m, inst, "sleds"), mjOBJ_BODY, s->sled_body, 2) != 2) { sled_free(s); return NULL; }
 
   // modes
-  int mids[64];
   const char* ms = cfg(m, inst, "modes");
-  int nm = 0;
+  int nm = 0, maxm = 1;
+  for (const char* q = ms; *q; q++) maxm += (*q == ' ');
+  int* mids = (int*)calloc(maxm, sizeof(int));
   if (*ms) {
-    nm = name_ids(m, ms, mjOBJ_JOINT, mids, 64);
-    if (nm < 0) { sled_free(s); return NULL; }
+    nm = name_ids(m, ms, mjOBJ_JOINT, mids, maxm);
+    if (nm < 0) { free(mids); sled_free(s); return NULL; }
   }
   s->modes.nmode = nm;
   s->modes.mode_dof = (int*)calloc(nm > 0 ? nm : 1, sizeof(int));
   for (int j = 0; j < nm; j++) s->modes.mode_dof[j] = m->jnt_dofadr[mids[j]];
+  free(mids);
   if (nm > 0) {
     double* a;
     int cnt = parse_numbers(cfg(m, inst, "phi_sliders"), &a);
@@ -714,7 +716,8 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
   }
   apply_wrench(m, d, sl->body, Ftot, Ttot, xb);
   if (sl->phi) {
-    double Fxy[3] = {Fcon[0], Fcon[1] + fg, 0};  // transmitted through the pin (slider inertia neglected)
+    // the rail's x/y forces on the slipper; its and its pin's inertia are lumped at the pin node of the FE
+    double Fxy[3] = {Fcon[0], Fcon[1] + fg, 0};
     modal_force(s, d, sl->phi, Fxy);
   }
 
