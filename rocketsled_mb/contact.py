@@ -201,7 +201,7 @@ class ReferenceLaw:
         self.kyaw, self.cyaw = pair("guide_yaw")
         self.kc, self.cc = pair("compliance")
         self.grav = num("gravity")
-        self.dt_init = float(model.opt.timestep)   # the plugin keeps the timestep of its init
+
         # track: cubic Hermite tables on a uniform grid, [rail] x [node]
         self.x0, self.dx = num("track_x0"), num("track_dx")
         self.rail_y, self.rail_z = _numbers(cfg["rail_y"]), _numbers(cfg["rail_z"])
@@ -310,6 +310,7 @@ class ReferenceLaw:
         m0, m1 = slope[rail, i] * h, slope[rail, i + 1] * h
         val = (2 * t3 - 3 * t2 + 1) * z0 + (t3 - 2 * t2 + t) * m0 + (-2 * t3 + 3 * t2) * z1 + (t3 - t2) * m1
         der = ((6 * t2 - 6 * t) * z0 + (3 * t2 - 4 * t + 1) * m0 + (-6 * t2 + 6 * t) * z1 + (3 * t2 - 2 * t) * m1) / h
+        self._curv = ((12 * t - 6) * z0 + (6 * t - 4) * m0 + (6 - 12 * t) * z1 + (6 * t - 2) * m1) / (h * h)
         return val, der, off
 
     def _impact(self, delta, rate):
@@ -383,7 +384,7 @@ class ReferenceLaw:
     def _sliders(self, m, d, q, out):
         """Compliance, sub-cycled contact and guide of every slipper (vectorised over slipper and point)."""
         ns, K = len(self.body), N_POINTS
-        dt = self.dt_init
+        dt = float(m.opt.timestep)   # as the plugin: the step in force now
         R = d.xmat[self.body].reshape(ns, 3, 3)
         xb = d.xpos[self.body]
         offtrack = np.zeros(ns, bool)
@@ -410,6 +411,7 @@ class ReferenceLaw:
         yc, zc = self.rail_y[rail], self.rail_z[rail]
 
         zr, dzr, off = self._rail(self.tz, self.tdz, rail, p0[..., 0])
+        ddzr0 = self._curv
         offtrack |= off.any(axis=1)
         linear = self.rail_in_substeps == "linearised"
         zr0, dzr0 = zr + zc, dzr
@@ -419,6 +421,7 @@ class ReferenceLaw:
         pred = [dtop, dtop + rtop * dt, dhook, dhook - rtop * dt]
         if self.guidance == 1:
             yr, dyr, off = self._rail(self.ty, self.tdy, rail, p0[..., 0])
+            ddyr0 = self._curv
             offtrack |= off.any(axis=1)
             yr0, dyr0 = yr + yc, dyr
             e = p0[..., 1] - (yc + yr)
@@ -445,7 +448,7 @@ class ReferenceLaw:
             v = vo + Js[:, None, :] * vs[:, None, None] + Jh * vh[:, None, None]
             if linear:   # step-start height and slope, extrapolated along the point's travel
                 dxk = p[..., 0] - p0[..., 0]
-                zr, dzr = zr0 + dzr0 * dxk, dzr0
+                zr, dzr = zr0 + (dzr0 + 0.5 * ddzr0 * dxk) * dxk, dzr0 + ddzr0 * dxk
             else:
                 zr, dzr, _ = self._rail(self.tz, self.tdz, rail, p[..., 0])
                 zr = zr + zc
@@ -455,7 +458,7 @@ class ReferenceLaw:
             Fy, fside = zero, zero
             if self.guidance == 1:
                 if linear:
-                    yr, dyr = yr0 + dyr0 * dxk, dyr0
+                    yr, dyr = yr0 + (dyr0 + 0.5 * ddyr0 * dxk) * dxk, dyr0 + ddyr0 * dxk
                     e = p[..., 1] - yr
                 else:
                     yr, dyr, _ = self._rail(self.ty, self.tdy, rail, p[..., 0])
@@ -466,6 +469,7 @@ class ReferenceLaw:
                 Fy, fside = fr - fl, fl + fr
                 if n == 0:
                     gap_side = (0.5 * self.lclear - np.abs(e)).min(axis=1)
+                    pen_side = (np.abs(e) - 0.5 * self.lclear).max(axis=1)
             fx = -self._mu(v[..., 0]) * (ft + fh + fside)
             F = np.stack([fx, Fy, ft - fh], axis=-1)
             a = act[:, None]
@@ -480,6 +484,8 @@ class ReferenceLaw:
             Qh = 0.0 + JhF[:, 0] + JhF[:, 1]
             if n == 0:
                 pen_max = np.maximum(dtop_n, dhook_n).max(axis=1)
+                if self.guidance == 1:
+                    pen_max = np.maximum(pen_max, pen_side)
                 gap_top, gap_hook = (-dtop_n).min(axis=1), (-dhook_n).min(axis=1)
             vs = np.where(act, vs + h * Qs / Mss, vs)
             vh = np.where(act, vh + h * Qh / Mhh, vh)

@@ -5,8 +5,11 @@
   mj_applyFT / mj_objectVelocity) at random states of the reference model;
 - one slipper dropped onto the rail (1 and 2 dof) against scipy's Radau on equations derived here
   by hand (Lagrange), with the time-step convergence;
+- thrust, tabulated drag and the stop against hand-worked numbers;
 - friction (sliding: deceleration μd·g; stiction band: the Adams STEP curve), gap guidance
   (rail-head side contact after the lateral clearance), and mujoco.batch determinism.
+A strict xfail records where the plugin is not (yet) what the reference says: the drop at the
+scenario's dt = 1e-5 s is not within 0.5 % of Radau (it is at dt <= 2.5e-7 s, tested).
 """
 from __future__ import annotations
 
@@ -180,7 +183,7 @@ def test_twin_matches_plugin_at_random_states():
     cases += [(built, m, dict(dz=3.0e-3 + rng.uniform(1e-5, 6e-5), v=rng.uniform(0, 20))) for _ in range(3)]  # hook
     cases += [(built, m, dict(scale=0.2, x=rng.uniform(40, 300), v=rng.uniform(100, 280), t=rng.uniform(0.5, 1.9),
                               on_rail=True)) for _ in range(4)]                                              # irregular rail
-    cases += [(built, m, dict(scale=0.5, v=1.0, t=0.0, dz=-1e-5))]   # dampers: driver pushed into the product below
+    cases += [(built, m, dict(scale=0.5, v=1.0, t=0.0, dz=-1e-5))]   # dampers engaged (driver moved forward below)
     bg, mg = reference_model(("contact.guidance=gap",))
     cases += [(bg, mg, dict(dy=s * rng.uniform(1.55e-3, 1.8e-3), v=rng.uniform(0, 200), x=rng.uniform(0, 200),
                             on_rail=True)) for s in (1, -1, 1, -1, 1)]
@@ -233,11 +236,6 @@ def test_twin_installed_as_passive_callback_replaces_the_plugin():
         contact.ReferenceLaw.uninstall()
 
 
-@pytest.mark.xfail(strict=True, reason="sled.c's sub-step loop reads the rail as the step-start height and slope extrapolated "
-                   "linearly; the frozen slope enters the damping rate (c·z''·v²·τ): at 150-280 m/s on the irregular rail "
-                   "per-slipper normal forces differ from the exact Hermite rail by up to 1.4 % (along the reference run: "
-                   "summed normal force 1 % at 140 m/s, 2.5 % at 230 m/s, qfrc up to 9 %); extrapolating with the Hermite "
-                   "z'' of the step start too brings this below 1e-5")
 def test_plugin_rail_within_a_step_is_the_exact_rail():
     """The plugin against the twin evaluating the Hermite rail at every sub-step (the law as documented: 'read at each
     contact point's own track position'): per-slipper normal force within 0.1 % on the irregular rail at speed."""
@@ -271,14 +269,15 @@ def _fmt(v) -> str:
 
 
 def slipper_model(*, dt=1e-5, substeps=10, pin_axis=(0, 1, 0), carriage=(), guidance=0, compliance=(0.0, 0.0),
-                  carriage_mass=1e-3, lclear=3e-3, vclear=3e-3) -> mujoco.MjModel:
+                  carriage_mass=1e-3, lclear=3e-3, vclear=3e-3, cfg=None) -> mujoco.MjModel:
     """One slipper on a flat rail at y = 0, z = 0, in the joint layout the plugin requires.
 
     world [-> carriage: slide joints along `carriage` axes (0 x, 1 y)] -> pin (hinge `pin_axis` at height H,
     the plugin's "pitch" dof) -> slider (slide z = heave, hinge z = yaw). With compliance (0, 0) the slide is
     free, so the shoe falls on the rail under its own weight; the pin is held by the world (or the carriage),
     so only the slider's weight and inertia load the contact. Sites at the shoe's rear/front bottom edges.
-    The plugin needs two 'sled' bodies, a thrust body and piecewise thrust: pin/slider and zero thrust.
+    The plugin needs two 'sled' bodies, a thrust body and piecewise thrust: pin/slider and zero thrust
+    (`cfg` replaces config entries).
     """
     native.load_plugin()
     sp = mujoco.MjSpec()
@@ -313,7 +312,8 @@ def slipper_model(*, dt=1e-5, substeps=10, pin_axis=(0, 1, 0), carriage=(), guid
            **{f"{q}_{r}": flat for q in ("z", "dz", "y", "dy") for r in ("left", "right")},
            "sliders": "slider", "slider_rail": "0", "slider_sled": "1", "point_x": _fmt([-A, A]), "shoe_z": _fmt(PZ),
            "sleds": "pin slider", "bumpers": "", "thrust": "pin 0 0 0 1 0 0", "thrust_breaks": "0 1",
-           "thrust_coef": "0 0 0 0", "thrust_equivalent": "0 0 0 0 0", "drag": "", "drag_table": ""}
+           "thrust_coef": "0 0 0 0", "thrust_equivalent": "0 0 0 0 0", "drag": "", "drag_table": "",
+           **(cfg or {})}
     sp.activate_plugin(contact.PLUGIN_NAME)
     sp.add_plugin(name="sled", plugin_name=contact.PLUGIN_NAME, active=True).config = cfg
     return sp.compile()
@@ -482,6 +482,44 @@ def test_drop_at_the_scenario_timestep_subcycling_gets_the_rebound():
             if v0 == 2.0:
                 e1, _ = drop_errors(dof, v0, 1e-5, substeps=1)
                 assert e1["rebound"] > 4.0 and e1["duration"] < -0.6, (dof, e1)
+
+
+def test_thrust_drag_table_and_stop_against_hand_values():
+    """Thrust (piecewise cubic, constant-mass correction), tabulated drag (linear below, v² above the table), the
+    ground stop and the off-track flag on a slipper carriage: plugin outputs and force on the carriage equal
+    hand-worked numbers, and the twin equals the plugin."""
+    cfg = {"thrust": "carriage 0 0 0 1 0 0", "thrust_breaks": "0 1 2",
+           "thrust_coef": "0 0 100 0  0 -50 0 100",            # 100·τ on [0, 1], 100 − 50·τ² on [1, 2]
+           "thrust_equivalent": "1000 100 50 0 2",             # M, propellant, burn rate, t0, t1
+           "drag": "carriage 0 0 0 0", "drag_table": "2 10 10 100 20 400",
+           "bumpers": "carriage ground 0 0 0 5 0 0 1000 10 0"}  # stop at x = 5 m: 1000 N/m, 10 N·s/m
+    m = slipper_model(substeps=1, pin_axis=(1, 0, 0), carriage=(0,), cfg=cfg)
+    d = mujoco.MjData(m)
+    law = contact.ReferenceLaw(m)
+    jx = m.joint("carriage_x")
+    d.qpos[m.joint("slide").qposadr[0]] = -((MS * G / 2 / K_MM) ** (1 / E_MM))
+    g0 = len(contact.SLIDER_FIELDS)
+    cases = [  # (t, x, v, thrust, drag, stop)
+        (0.0, 0.0, 1.0, 0.0, 5.0, 0.0),
+        (0.5, 0.0, 5.0, 50 * 1000 / 1075, 10 + 3 / 8 * 90, 0.0),
+        (1.5, 5.01, 5.0, 87.5 * 1000 / 1025, 43.75, 1000 * 0.01 + 10 * 5.0),
+        (1.5, 5.01, -1.0, 87.5 * 1000 / 1025, 5.0, 1000 * 0.01 - 10 * 1.0),
+        (1.9, 5.001, -5.0, (100 - 50 * 0.81) * 1000 / 1005, 43.75, 0.0),   # stop opening faster than it is pressed
+        (2.5, 0.0, 30.0, 0.0, 400 * 1.5**2, 0.0),
+    ]
+    for t, x, v, thrust, drag, stop in cases:
+        d.time, d.qpos[jx.qposadr[0]], d.qvel[jx.dofadr[0]] = t, x, v
+        out = assert_twin_matches(m, d, law, what=f"t={t} x={x} v={v}")
+        g = out[g0:]
+        assert g[0] == pytest.approx(thrust, rel=1e-12, abs=1e-12)
+        assert g[1] == pytest.approx(drag, rel=1e-12)
+        assert g[3] == pytest.approx(stop, rel=1e-12, abs=1e-12)
+        assert g[6] == 0
+        friction = out[3]
+        assert friction == pytest.approx(-_mu(v) * MS * G, rel=1e-9)
+        assert plugin_qfrc(d)[jx.dofadr[0]] == pytest.approx(thrust - math.copysign(drag, v) - stop + friction, rel=1e-9)
+    d.qpos[jx.qposadr[0]] = 9.9            # the front shoe edge leaves the 20 m rail table
+    assert assert_twin_matches(m, d, law)[g0 + 6] == 1
 
 
 # ------------------------------------------------------------------------------------------------

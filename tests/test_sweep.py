@@ -146,6 +146,8 @@ def test_process_engine_records_a_crashed_case(tmp_path, monkeypatch):
 
     def crash_seed_1(task):   # inherited by the forked case processes
         if task["seed"] == 1:
+            import faulthandler
+            faulthandler.disable()          # no "Fatal Python error" dump from the deliberate crash
             os.kill(os.getpid(), signal.SIGSEGV)
         return real(task)
     monkeypatch.setattr(swm, "run_case", crash_seed_1)

@@ -447,9 +447,10 @@ static inline double friction_mu(double v, double mus, double mud, double vs, do
   return mud * sgn;
 }
 
-// cubic Hermite on the uniform track grid; returns 0 inside, 1 if x left the table (clamped)
-static inline int rail_eval(const Sled* s, const double* val, const double* slope, double x,
-                            double* out, double* dout) {
+// cubic Hermite on the uniform track grid: value, slope and (if dd) curvature; returns 0 inside,
+// 1 if x left the table (clamped)
+static inline int rail_eval2(const Sled* s, const double* val, const double* slope, double x,
+                             double* out, double* dout, double* dd) {
   double u = (x - s->x0) / s->dx;
   int off = 0;
   int i = (int)floor(u);
@@ -460,7 +461,12 @@ static inline int rail_eval(const Sled* s, const double* val, const double* slop
   double z0 = val[i], z1 = val[i + 1], m0 = slope[i] * h, m1 = slope[i + 1] * h;
   *out = (2 * t3 - 3 * t2 + 1) * z0 + (t3 - 2 * t2 + t) * m0 + (-2 * t3 + 3 * t2) * z1 + (t3 - t2) * m1;
   *dout = ((6 * t2 - 6 * t) * z0 + (3 * t2 - 4 * t + 1) * m0 + (-6 * t2 + 6 * t) * z1 + (3 * t2 - 2 * t) * m1) / h;
+  if (dd) *dd = ((12 * t - 6) * z0 + (6 * t - 4) * m0 + (6 - 12 * t) * z1 + (6 * t - 2) * m1) / (h * h);
   return off;
+}
+
+static inline int rail_eval(const Sled* s, const double* val, const double* slope, double x, double* out, double* dout) {
+  return rail_eval2(s, val, slope, x, out, dout, NULL);
 }
 
 static inline void cross3(const double a[3], const double b[3], double r[3]) {
@@ -593,7 +599,7 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
   const int r = sl->rail;
   const double yc = s->rail_y[r], zc = s->rail_z[r];
   double pen_pred = 0.0;
-  double zr0[NPT], dzr0[NPT], yr0[NPT] = {0}, dyr0[NPT] = {0};
+  double zr0[NPT], dzr0[NPT], ddzr0[NPT], yr0[NPT] = {0}, dyr0[NPT] = {0}, ddyr0[NPT] = {0};
   for (int k = 0; k < NPT; k++) {
     double loc[3] = {sl->px[k], 0.0, sl->pz}, rr[3], w[3], v0[3];
     for (int c = 0; c < 3; c++) p0[k][c] = xb[c] + R[3 * c] * loc[0] + R[3 * c + 1] * loc[1] + R[3 * c + 2] * loc[2];
@@ -604,7 +610,7 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
     cross3(axh, rr, Jh[k]);
     for (int c = 0; c < 3; c++) vo[k][c] = v0[c] - Js[c] * s_dot0 - Jh[k][c] * h_dot0;
     double zr, dzr;
-    offtrack |= rail_eval(s, s->z[r], s->dz[r], p0[k][0], &zr, &dzr);
+    offtrack |= rail_eval2(s, s->z[r], s->dz[r], p0[k][0], &zr, &dzr, &ddzr0[k]);
     zr0[k] = zr + zc;
     dzr0[k] = dzr;
     double dtop = zr + zc - p0[k][2], rtop = dzr * v0[0] - v0[2];
@@ -613,7 +619,7 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
     pen_pred = fmax(pen_pred, fmax(pt, ph));
     if (s->guidance == 1) {
       double yr, dyr;
-      offtrack |= rail_eval(s, s->y[r], s->dy[r], p0[k][0], &yr, &dyr);
+      offtrack |= rail_eval2(s, s->y[r], s->dy[r], p0[k][0], &yr, &dyr, &ddyr0[k]);
       yr0[k] = yr + yc;
       dyr0[k] = dyr;
       double e = p0[k][1] - (yc + yr), re = v0[1] - dyr * v0[0];
@@ -639,10 +645,11 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
         p[c] = p0[k][c] + vo[k][c] * tau + Js[c] * ds + Jh[k][c] * dh;
         v[c] = vo[k][c] + Js[c] * vs_ + Jh[k][c] * vh;
       }
-      // within one step a point moves < 5 mm along the rail: its height and slope there are the
-      // step-start Hermite values, linearised (error z"·(v dt)^2/2 ~ 2e-8 m at 300 m/s, ~0.2 % of a 10 um penetration)
+      // within one step a point moves < 5 mm along the rail (< 1/10 of a grid cell): height and slope
+      // there from the step-start Hermite value, slope and curvature (Taylor to second order; the
+      // first-order version misses the slope change, ~1-2 % of the damping force at 230 m/s)
       double dxk = p[0] - p0[k][0];
-      double zr = zr0[k] + dzr0[k] * dxk, dzr = dzr0[k];
+      double zr = zr0[k] + (dzr0[k] + 0.5 * ddzr0[k] * dxk) * dxk, dzr = dzr0[k] + ddzr0[k] * dxk;
       double dtop = zr - p[2], rtop = dzr * v[0] - v[2];
       double dhook = -dtop - s->vclear, rhook = -rtop;
       double ft = impact(dtop, rtop, s->k, s->e, s->c, s->dmax);
@@ -650,13 +657,16 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
       double F[3] = {0, 0, ft - fh};
       double fside = 0;
       if (s->guidance == 1) {
-        double yr = yr0[k] + dyr0[k] * dxk, dyr = dyr0[k];
+        double yr = yr0[k] + (dyr0[k] + 0.5 * ddyr0[k] * dxk) * dxk, dyr = dyr0[k] + ddyr0[k] * dxk;
         double e = p[1] - yr, re = v[1] - dyr * v[0];
         double fl = impact(e - 0.5 * s->lclear, re, s->k, s->e, s->c, s->dmax);
         double fr = impact(-e - 0.5 * s->lclear, -re, s->k, s->e, s->c, s->dmax);
         F[1] = fr - fl;
         fside = fl + fr;
-        if (n == 0) gap_side = fmin(gap_side, 0.5 * s->lclear - fabs(e));
+        if (n == 0) {
+          gap_side = fmin(gap_side, 0.5 * s->lclear - fabs(e));
+          pen_max = fmax(pen_max, fabs(e) - 0.5 * s->lclear);
+        }
       }
       double fx = -friction_mu(v[0], s->mus, s->mud, s->vs, s->vd) * (ft + fh + fside);
       F[0] = fx;
@@ -805,6 +815,7 @@ static void sled_copy(mjData* dest, const mjModel* m, const mjData* src, int ins
 static void sled_compute(const mjModel* m, mjData* d, int inst, int capability) {
   Sled* s = (Sled*)d->plugin_data[inst];
   if (!s) return;
+  s->dt = m->opt.timestep;  // the model's step may be changed after init
   mjtNum* st = d->plugin_state + m->plugin_stateadr[inst];
   int offtrack = 0;
   for (int i = 0; i < s->nslider; i++) offtrack |= slider_forces(m, d, s, &s->sl[i], st + SLIDER_OUT * i);
