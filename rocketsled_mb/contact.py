@@ -12,12 +12,13 @@ import os
 
 import numpy as np
 
-# per-slipper outputs in the plugin state, in order (SLIDER_OUT = 20 in sled.c)
+# per-slipper outputs in the plugin state, in order (SLIDER_OUT = 22 in sled.c)
 SLIDER_FIELDS = (
     ("normal_top", "N"), ("normal_hook", "N"), ("normal_side", "N"), ("friction", "N"), ("guide_lateral", "N"),
     ("spring", "N"), ("penetration", "m"), ("gap_top", "m"), ("gap_hook", "m"), ("gap_side", "m"),
     ("state", "-"), ("top_rear", "N"), ("top_front", "N"), ("hook_rear", "N"), ("hook_front", "N"),
     ("side_rear", "N"), ("side_front", "N"), ("roll", "rad"), ("yaw", "rad"), ("substeps", "-"),
+    ("revise_force", "N"), ("revise_deformation", "m"),
 )
 GLOBAL_FIELDS = (
     ("thrust", "N"), ("drag_driver", "N"), ("drag_product", "N"), ("damper_l", "N"), ("damper_r", "N"),
@@ -491,6 +492,8 @@ class ReferenceLaw:
             vh = np.where(act, vh + h * Qh / Mhh, vh)
             ds = np.where(act, ds + h * vs, ds)
             dh = np.where(act, dh + h * vh, dh)
+        # the plugin's advance moves the two dofs onto the sub-step path (see sled.c: corr_s, corr_h)
+        self._corr = (ds - dt * vs, dh - dt * vh)
 
         # planar pair: lateral guide (planar guidance), roll and yaw held against the rail's direction
         rc = R[:, :, 2] * self.pz
@@ -585,6 +588,14 @@ class ReferenceLaw:
             g[1 + i] = fd
         g[6] = float(offtrack)
         return q, out
+
+    def advance(self, m, d) -> None:
+        """What the plugin's `advance` callback does after MuJoCo's integration: put each slipper's slide
+        and pin dof on its sub-stepped path. A passive callback has no such hook: call this after
+        every mj_step when the law runs as a callback."""
+        cs, ch = self._corr
+        d.qpos[m.jnt_qposadr[self.slide_jnt]] += cs
+        d.qpos[m.jnt_qposadr[self.pitch_jnt]] += ch
 
     def install(self, m=None):
         """Make this law MuJoCo's passive callback (adds qfrc to d.qfrc_passive; outputs in .outputs).

@@ -83,6 +83,32 @@ def rail_profile(s: Scenario) -> track.RailProfile:
     return track.RailProfile(x0=prof.x0, dx=prof.dx, **arrays)
 
 
+def revise_curve(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Impact velocity [m/s] -> deformation [m] table of the revise contact model (CSV with units in
+    the header: velocity_mps|velocity_mmps, deformation_m|deformation_mm)."""
+    path = resolve_path(s, s.contact.revise_curve)
+    field = "contact.revise_curve"
+    try:
+        lines = [ln for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    except OSError:
+        raise InputError(field, str(path), "an existing CSV file (relative to the scenario)") from None
+    head = [h.strip().lower() for h in lines[0].split(",")]
+    scale = {"velocity_mps": 1.0, "velocity_mmps": 1e-3, "deformation_m": 1.0, "deformation_mm": 1e-3,
+             "deformation_um": 1e-6}
+    if len(head) != 2 or head[0] not in scale or head[1] not in scale:
+        raise InputError(field, lines[0], "a header 'velocity_mps,deformation_m' (or _mmps, _mm, _um units)")
+    try:
+        tab = np.array([[float(x) for x in ln.split(",")] for ln in lines[1:]])
+    except ValueError:
+        raise InputError(field, str(path), "numbers in every row") from None
+    if tab.ndim != 2 or tab.shape[0] < 2 or not np.all(np.isfinite(tab)):
+        raise InputError(field, str(path), ">= 2 finite rows")
+    v, dfm = tab[:, 0] * scale[head[0]], tab[:, 1] * scale[head[1]]
+    if not np.all(np.diff(v) > 0) or v[0] < 0 or np.any(dfm < 0):
+        raise InputError(field, str(path), "velocities >= 0 strictly increasing, deformations >= 0")
+    return v, dfm
+
+
 def motors(s: Scenario) -> list[loads.Motor]:
     out = []
     for i, m in enumerate(s.thrust.motors):
@@ -317,6 +343,13 @@ def build(s: Scenario, modal_basis=None) -> Built:
         "thrust_breaks": _fmt(breaks), "thrust_coef": _fmt(coef),
         "thrust_equivalent": _fmt(eq),
     }
+    if s.contact.model == "revise":
+        vel, dfm = revise_curve(s)
+        per_node = 4 * s.contact.revise_nodes   # the whole-sled values shared by 4 shoes x nodes
+        config["contact_model"] = "1"
+        config["revise"] = _fmt([s.contact.revise_stiffness / per_node, s.contact.revise_damping / per_node,
+                                 s.contact.revise_nodes, 1 if s.contact.revise_mode == "theoretical" else 0])
+        config["revise_curve"] = _fmt(np.column_stack([vel, dfm]))
     drags, tables = [], []
     for sled in SLEDS:
         law = drag_law(s, sled)

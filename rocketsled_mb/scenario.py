@@ -92,6 +92,13 @@ class Contact:
     guide_roll_damping: float = q("N*m*s/rad", nonneg=True)
     guide_yaw_stiffness: float = q("N*m/rad", positive=True)
     guide_yaw_damping: float = q("N*m*s/rad", nonneg=True)
+    # model = "revise" (000 paper): IMPACT against the rail's base level + the revise force of the
+    # irregularity at `revise_nodes` nodes per shoe; stiffness/damping are for a whole sled (4 shoes)
+    revise_stiffness: float = q("N/m", 2.283e8, positive=True, doc="000 paper: 2.283e5 N/mm for the whole sled")
+    revise_damping: float = q("N*s/m", 0.0, nonneg=True)
+    revise_nodes: int = opt(60)
+    revise_curve: str = opt("", doc="CSV impact velocity -> deformation (velocity_mps, deformation_m)")
+    revise_mode: str = opt("revised", choices=("revised", "theoretical"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -396,6 +403,11 @@ def _check(s: Scenario) -> None:
         raise InputError("track.file", "", "a CSV path when track.spectrum = 'file'")
     if s.track.grid * 4 > s.track.band[0]:
         raise InputError("track.grid", s.track.grid, f"<= band[0]/4 = {s.track.band[0] / 4} m to resolve the shortest wavelength")
+    if s.contact.model == "revise":
+        if not s.contact.revise_curve:
+            raise InputError("contact.revise_curve", "", "a CSV (velocity, deformation) when contact.model = 'revise'")
+        if s.contact.revise_nodes < 1:
+            raise InputError("contact.revise_nodes", s.contact.revise_nodes, "an integer >= 1")
     if s.flex.enabled and s.flex.n_modes < 1 and s.flex.f_max <= 0:
         raise InputError("flex.n_modes", s.flex.n_modes, "a mode count >= 1 or a flex.f_max")
 

@@ -430,6 +430,7 @@ class ThreadEngine:
         self.workers = max(1, int(workers))
         self._lock = threading.Lock()
         self._running: dict[int, str] = {}
+        self.leftover: list[dict] = []   # cases that finished while imap was being stopped
 
     def __enter__(self):
         return self
@@ -443,9 +444,9 @@ class ThreadEngine:
     def _guarded(self, task):
         tid = threading.get_ident()
         rec = None
-        with self._lock:
-            self._running[tid] = task["case"]
         try:
+            with self._lock:
+                self._running[tid] = task["case"]
             rec = run_case(task)
         except KeyboardInterrupt:
             pass
@@ -475,19 +476,24 @@ class ThreadEngine:
             return
         from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
         ex = ThreadPoolExecutor(self.workers, thread_name_prefix="sweep")
-        futs = {ex.submit(self._guarded, t) for t in tasks}
+        pending = {ex.submit(self._guarded, t) for t in tasks}
+        done: set = set()
         try:
-            while futs:
-                done, futs = wait(futs, timeout=0.5, return_when=FIRST_COMPLETED)
-                for f in done:
-                    rec = f.result()
+            while pending:
+                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                done |= finished
+                while done:
+                    rec = done.pop().result()
                     if rec["status"] != _INTERRUPTED:
                         yield rec
         finally:
-            for f in futs:
+            for f in pending:
                 f.cancel()
             self._interrupt_running()
             ex.shutdown(wait=True, cancel_futures=True)
+            for f in done | pending:
+                if f.done() and not f.cancelled() and f.exception() is None and f.result()["status"] != _INTERRUPTED:
+                    self.leftover.append(f.result())
 
 
 def _async_raise(tid: int, exc) -> None:
@@ -519,6 +525,7 @@ class ProcessEngine:
     def __init__(self, workers: int):
         import multiprocessing as mp
         self.workers = max(1, int(workers))
+        self.leftover: list[dict] = []
         # fork: the child has everything imported already and does not re-run the caller's main
         # module (forkserver and spawn do, which re-runs an unguarded user script in every case)
         if sys.platform.startswith("linux"):
@@ -573,6 +580,11 @@ class ProcessEngine:
                     yield rec
         finally:
             for p, conn, _ in running.values():
+                try:
+                    if conn.poll():                      # finished while we were stopping: keep it
+                        self.leftover.append(conn.recv())
+                except (EOFError, OSError):
+                    pass
                 p.terminate()
             for p, conn, _ in running.values():
                 p.join()
@@ -594,6 +606,7 @@ class DaskEngine:
             raise DaskMissingError(address) from None
         self.address = address
         self.workers = max(1, int(workers))
+        self.leftover: list[dict] = []
         self.cluster = None
         if address == "local":
             self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
@@ -623,12 +636,14 @@ class DaskEngine:
         tasks = list(tasks)
         token = f"{os.getpid()}-{time.time_ns()}"
         futs = {}
+        yielded = set()
         for t in tasks:
             f = self.client.submit(run_case, t, key=f"rocketsled-case-{t['key']}-{token}", pure=False)
             futs[f.key] = (f, t)
         try:
             for f in as_completed([f for f, _ in futs.values()]):
                 t = futs[f.key][1]
+                yielded.add(f.key)
                 try:
                     rec = f.result()
                 except Exception as e:  # noqa: BLE001 - e.g. KilledWorker: the case's error
@@ -639,6 +654,11 @@ class DaskEngine:
                 if rec["status"] != _INTERRUPTED:
                     yield rec
         finally:
+            for k, (f, _) in futs.items():
+                if k not in yielded and f.status == "finished":
+                    rec = f.result()
+                    if rec["status"] != _INTERRUPTED:
+                        self.leftover.append(rec)
             self.client.cancel([f for f, _ in futs.values()])
 
 
@@ -701,7 +721,9 @@ def run_sweep(sweep: Sweep, out_dir, *, workers: int | None = None, engine: str 
     retry_failed); without it an out_dir that already has results of this sweep is an error.
     max_cases: stop after this many cases finished in this call (the rest stay missing, as after
     an interruption; for tests). log: a callable taking one line per finished case.
-    Ctrl-C: the finished cases are kept, the tables are written for them, KeyboardInterrupt is raised.
+    Ctrl-C (or max_cases): the running cases are abandoned (recomputed by a resume), every finished
+    one is saved (also one that finished while stopping), the tables are written for them, and
+    KeyboardInterrupt is raised.
     """
     out = Path(out_dir)
     cases_dir = out / "cases"
@@ -726,20 +748,26 @@ def run_sweep(sweep: Sweep, out_dir, *, workers: int | None = None, engine: str 
     log(f"sweep {sweep.name}: {len(cases)} cases, {len(existing)} finished before, {len(todo)} to run "
         f"on {eng.name} x {eng.workers}")
     interrupted = False
+
+    def save(rec):
+        rec["engine"] = eng.name
+        _atomic_write_json(cases_dir / f"{rec['case']}.json", rec)
+        records[rec["case"]] = rec
+        computed.append(rec["case"])
+        log(_case_line(len(records), len(cases), by_stem[rec["case"]], rec))
+
     try:
         with eng:
             gen = eng.imap(sweep.task(c) for c in todo)
             try:
                 for rec in gen:
-                    rec["engine"] = eng.name
-                    _atomic_write_json(cases_dir / f"{rec['case']}.json", rec)
-                    records[rec["case"]] = rec
-                    computed.append(rec["case"])
-                    log(_case_line(len(records), len(cases), by_stem[rec["case"]], rec))
+                    save(rec)
                     if max_cases is not None and len(computed) >= max_cases:
                         break
             finally:
                 gen.close()
+                for rec in eng.leftover:     # finished while stopping: saved, not recomputed
+                    save(rec)
     except KeyboardInterrupt:
         interrupted = True
     missing = [c.file_name[:-5] for c in cases if c.file_name[:-5] not in records]

@@ -229,6 +229,7 @@ def test_twin_installed_as_passive_callback_replaces_the_plugin():
         law.install()
         for q_ref, out_ref, qpos_ref in ref:
             mujoco.mj_step(m_bare, d_bare)
+            law.advance(m_bare, d_bare)
             np.testing.assert_allclose(plugin_qfrc(d_bare), q_ref, rtol=1e-9, atol=1e-12 * np.abs(q_ref).max())
             np.testing.assert_allclose(law.outputs, out_ref, rtol=1e-9, atol=1e-9)
             np.testing.assert_allclose(d_bare.qpos, qpos_ref, rtol=0, atol=1e-12)
@@ -247,8 +248,9 @@ def test_plugin_rail_within_a_step_is_the_exact_rail():
     for _ in range(8):
         make_state(m, d, built, exact, rng, scale=0.2, x=rng.uniform(40, 300), v=rng.uniform(150, 280), on_rail=True)
         mujoco.mj_forward(m, d)
-        plugin = d.plugin_state[:160].reshape(8, 20)[:, 0]
-        ref = exact.qfrc(m, d)[1][:160].reshape(8, 20)[:, 0]
+        nf = len(contact.SLIDER_FIELDS)
+        plugin = d.plugin_state[:8 * nf].reshape(8, nf)[:, 0]
+        ref = exact.qfrc(m, d)[1][:8 * nf].reshape(8, nf)[:, 0]
         loaded = ref > 1e-2 * ref.max()
         worst = max(worst, float(np.max(np.abs(plugin[loaded] / ref[loaded] - 1))))
     assert worst < 1e-3, worst
@@ -461,10 +463,10 @@ def test_drop_matches_radau_and_converges(dof, v0):
         assert drop_simulated(dof, v0, DROP_DT)["theta_max"] == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="at the scenario's dt = 1e-5 s (10 sub-steps) the drop is not within 0.5 %: peak "
-                   "+4.4/+0.7/-23 % (1 dof; 0.1/0.5/2 m/s) and +3.2/-3.5/-34 % (2 dof), contact duration -1.2/-5.0/-15 % "
-                   "and -0.8/-4.4/-13 %: the sub-cycled shoe state is dropped at the end of each step and MuJoCo's "
-                   "Euler step at dt with the step-averaged force sets the accuracy")
+@pytest.mark.xfail(strict=True, reason="at the scenario's dt = 1e-5 s (up to 10 sub-steps, the slipper's position "
+                   "corrected to the sub-step path in the plugin's advance) the drop is not within 0.5 %: contact duration "
+                   "and rebound are (< 0.8 %), the step-averaged peak force is +5/+9/-0.1 % (1 dof; 0.1/0.5/2 m/s) and "
+                   "+4/+4/-7 % (2 dof); before the position correction it was -23/-34 % at 2 m/s")
 def test_drop_at_the_scenario_timestep_within_half_a_percent():
     worst = max(abs(e) for dof in (1, 2) for v0 in (0.1, 0.5, 2.0) for e in drop_errors(dof, v0, 1e-5)[0].values())
     assert worst < 5e-3
@@ -552,7 +554,8 @@ def test_whole_sled_sliding_on_a_smooth_rail_decelerates_at_mu_d_g():
     sel = tt >= 0.05
     decel = -np.polyfit(tt[sel], vv[sel], 1)[0]
     assert decel == pytest.approx(MU_D * G, rel=0.01), decel / (MU_D * G)
-    ps = d.plugin_state[:160].reshape(8, 20)
+    nf = len(contact.SLIDER_FIELDS)
+    ps = d.plugin_state[:8 * nf].reshape(8, nf)
     np.testing.assert_allclose(ps[:, 3], -MU_D * (ps[:, 0] + ps[:, 1] + ps[:, 2]), rtol=1e-12, atol=1e-9)
 
 

@@ -143,7 +143,10 @@ def test_timeseries_roundtrip_and_units(inproc):
 # --------------------------------------------------------------------------------------------------
 
 def _strip(summary: dict) -> dict:
-    return {k: v for k, v in summary.items() if k not in TIMING_KEYS}
+    out = {k: v for k, v in summary.items() if k not in TIMING_KEYS and k not in ("files", "recording")}
+    if "flex" in out:   # its file paths differ with the output folder; its numbers must not
+        out["flex"] = {k: v for k, v in out["flex"].items() if k in ("instants_s", "indices", "strain_energy_j", "scale")}
+    return out
 
 
 def _assert_same_run(r1, s1, r2, s2):
@@ -169,9 +172,6 @@ def test_determinism_rigid_sled(tmp_path):
     assert _strip(json.loads((tmp_path / "c" / "summary.json").read_text())) == _strip(s1)
 
 
-@pytest.mark.xfail(strict=True, reason="modal.py: scipy eigsh without a fixed v0 (ARPACK's random start vector) "
-                                       "gives mode frequencies/shapes that differ at 1e-12 from call to call, so "
-                                       "the flexible reference run is not bit-for-bit repeatable")
 def test_determinism_reference_flexible(inproc, api_run, tmp_path):
     result1, summary1, out1 = inproc
     result2, summary2 = rs.run_and_write(_load(), tmp_path, record=False, plots=False)
@@ -431,12 +431,13 @@ def test_partial_run_left_the_profile_table(tmp_path):
         assert Path(summary["files"][key]).read_bytes()[:8] == PNG_MAGIC
 
 
-def test_partial_run_wedged_slipper(tmp_path):
-    """The contact numbers read in metres (soft): the rest state already sinks > 5 mm, stopped at once."""
-    s = _load(["contact.preset='adams-m'"])
+def test_partial_run_sled_leaving_the_rail(tmp_path):
+    """A class-1 track switched on at full amplitude under the resting sled (no fade-in): the sled is
+    thrown off its rest height within ~20 ms; the run stops, naming the time and the quantity."""
+    s = _load(["track.spectrum='fra1'", "track.fade_in='0 m'", "track.seed=3"])
     result, _ = rs.run_and_write(s, tmp_path, record=False)
     summary, ts = _check_partial(tmp_path, result)
-    assert "penetration" in summary["error"] and "mm" in summary["error"]
+    assert "left the rail" in summary["error"] and "t = 0.0" in summary["error"]
 
 
 def _interrupt_after(monkeypatch, n_calls):
@@ -462,19 +463,15 @@ def test_interrupted_run_writes_partial_outputs(tmp_path, monkeypatch):
     assert ts["time"].size == 401 and ts["time"][-1] == pytest.approx(400 * 5e-5)
 
 
-@pytest.mark.xfail(strict=True, reason="simulate.py: a Ctrl-C inside mj_step reports tt[i], a sample not yet "
-                                       "taken (np.empty), instead of the time reached")
 def test_interrupted_run_names_the_time_reached(tmp_path, monkeypatch):
     _interrupt_after(monkeypatch, 400)
-    result = rs.simulate(_load())
+    result = rs.run(_load())
     monkeypatch.undo()
     t_stop = float(result.error.split("t = ")[1].split(" s")[0])
     assert t_stop == pytest.approx(result.time[-1], abs=1e-4)
 
 
-@pytest.mark.xfail(strict=True, reason="simulate.py: MuJoCo's bad-QACC auto-reset (mjWARN_BADQACC) is not "
-                                       "checked, so an unstable run restarts from qpos0 and reports no error")
 def test_numerically_unstable_run_is_partial(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)              # MuJoCo writes MUJOCO_LOG.TXT into the working folder
-    result = rs.simulate(_load(["run.dt='1e-4 s'", "run.output_rate='10 kHz'"]))
+    result = rs.run(_load(["run.dt='1e-4 s'", "run.output_rate='10 kHz'"]))
     assert result.partial and "t = " in (result.error or "")

@@ -166,13 +166,13 @@ def _wait_files(d: Path, n: int, proc, timeout=60.0):
         time.sleep(0.02)
 
 
-@pytest.mark.parametrize("how", ["SIGKILL-thread", "SIGINT-process"])
+@pytest.mark.parametrize("how", ["SIGKILL-thread", "SIGINT-thread", "SIGINT-process"])
 def test_killed_sweep_resumes_where_it_stopped(tmp_path, how):
     sig, engine = how.split("-")
     f = write_sweep(tmp_path / "sweep.toml", seeds=10)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "rocketsled_mb.sweep", str(f), "--out", str(out), "--threads",
-           "1" if engine == "thread" else "2", "--engine", engine, "--no-plots", "--quiet"]
+           "1" if sig == "SIGKILL" else "2", "--engine", engine, "--no-plots", "--quiet"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_files(out / "cases", 2, proc)
     os.kill(proc.pid, getattr(signal, sig))

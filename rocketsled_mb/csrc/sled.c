@@ -29,7 +29,7 @@
 #include <mujoco/mujoco.h>
 
 #define NPT 2            // contact points per shoe: rear and front edge
-#define SLIDER_OUT 20    // outputs per slipper, see the layout in rocketsled_mb/contact.py
+#define SLIDER_OUT 22    // outputs per slipper, see the layout in rocketsled_mb/contact.py
 #define GLOBAL_OUT 12    // global outputs
 #define MAXSLIDER 16
 #define SUBSTEP_LAMBDA 0.2  // dt*(c/m + omega) per sub-step
@@ -46,6 +46,7 @@ typedef struct {
   double px[NPT], pz;    // contact point x offsets and shoe-bottom z in the slider body frame
   double mass;
   double *phi;           // (3 * nmode) modal shape at the pin node, sled frame, or NULL
+  double corr_s, corr_h; // position corrections of the slide and pin dofs for `advance` (scratch)
 } Slider;
 
 typedef struct {
@@ -95,6 +96,13 @@ typedef struct {
   int ndrag;
   Drag dr[2];
   Modes modes;
+  // elastic-deformation revise method (000 paper): contact_model 1
+  int revise;            // 0 IMPACT against the irregular rail; 1 IMPACT against the base level + revise nodes
+  int revise_theoretical;// 1: use the theoretical deformation unrevised (for comparison)
+  int rnodes;
+  double rk, rc;         // per node stiffness [N/m] and damping [N s/m]
+  int ncurve;
+  double *cv, *cd;       // impact velocity [m/s] -> deformation [m] table
 } Sled;
 
 static const char* ATTRS[] = {
@@ -107,6 +115,7 @@ static const char* ATTRS[] = {
   "sliders", "slider_rail", "slider_sled", "point_x", "shoe_z", "sleds",
   "bumpers", "thrust", "thrust_breaks", "thrust_coef", "thrust_equivalent",
   "drag", "drag_table", "modes", "phi_sliders", "phi_thrust", "phi_bumpers", "phi_drag",
+  "contact_model", "revise", "revise_curve",
 };
 #define NATTR ((int)(sizeof(ATTRS) / sizeof(ATTRS[0])))
 
@@ -177,6 +186,7 @@ static void sled_free(Sled* s) {
   for (int i = 0; i < s->nbumper; i++) free(s->bu[i].phi_a);
   for (int i = 0; i < s->ndrag; i++) { free(s->dr[i].vtab); free(s->dr[i].ftab); free(s->dr[i].phi); }
   free(s->breaks); free(s->coef); free(s->thrust_phi); free(s->modes.mode_dof);
+  free(s->cv); free(s->cd);
   free(s);
 }
 
@@ -196,6 +206,26 @@ static Sled* sled_parse(const mjModel* m, int inst) {
   if (numbers_into(m, inst, "guide_yaw", v, 2)) bad = 1; else { s->kyaw = v[0]; s->cyaw = v[1]; }
   if (numbers_into(m, inst, "compliance", v, 2)) bad = 1; else { s->kc = v[0]; s->cc = v[1]; }
   NUM("gravity", s->grav);
+  {
+    const char* cm = cfg(m, inst, "contact_model");
+    s->revise = (*cm && atoi(cm) == 1);
+    if (s->revise) {
+      if (numbers_into(m, inst, "revise", v, 4)) { sled_free(s); return NULL; }
+      s->rk = v[0]; s->rc = v[1]; s->rnodes = (int)v[2]; s->revise_theoretical = (int)v[3];
+      double* a;
+      int cnt = parse_numbers(cfg(m, inst, "revise_curve"), &a);
+      if (cnt < 4 || cnt % 2 || s->rnodes < 1) {
+        mju_warning("rocketsled.sled: revise_curve needs >= 2 (velocity, deformation) pairs, revise >= 1 node");
+        free(a); sled_free(s);
+        return NULL;
+      }
+      s->ncurve = cnt / 2;
+      s->cv = (double*)malloc(sizeof(double) * s->ncurve);
+      s->cd = (double*)malloc(sizeof(double) * s->ncurve);
+      for (int i = 0; i < s->ncurve; i++) { s->cv[i] = a[2 * i]; s->cd[i] = a[2 * i + 1]; }
+      free(a);
+    }
+  }
   s->dt = m->opt.timestep;
   NUM("track_x0", s->x0); NUM("track_dx", s->dx);
   if (numbers_into(m, inst, "rail_y", s->rail_y, 2)) bad = 1;
@@ -571,8 +601,30 @@ static int substep_count(const Sled* s, double pen_pred, double mass) {
   return n;
 }
 
+// Revised additional deformation of one contact node [m] (000 paper): gap g of the node above the
+// rail's base level, irregularity r and its slope dr there, node velocity (vx forward, vz vertical).
+// Theoretical: the irregularity intruding into the gap; real: from the impact velocity -> deformation
+// curve, impact velocity = |slope * forward speed| + |vertical speed|; revised = the smaller.
+static double revise_deformation(const Sled* s, double g, double r, double dr, double vx, double vz) {
+  double theo = r - (g > 0 ? g : 0);
+  if (theo <= 0) return 0.0;
+  if (s->revise_theoretical) return theo;
+  double vi = fabs(dr * vx) + fabs(vz), real;
+  if (vi <= s->cv[0]) real = s->cd[0] * (s->cv[0] > 0 ? vi / s->cv[0] : 1.0);
+  else if (vi >= s->cv[s->ncurve - 1]) {
+    // beyond the table: extend the last segment linearly
+    int j = s->ncurve - 2;
+    real = s->cd[j + 1] + (s->cd[j + 1] - s->cd[j]) / (s->cv[j + 1] - s->cv[j]) * (vi - s->cv[j + 1]);
+  } else {
+    int j = 0;
+    while (s->cv[j + 1] < vi) j++;
+    real = s->cd[j] + (s->cd[j + 1] - s->cd[j]) * (vi - s->cv[j]) / (s->cv[j + 1] - s->cv[j]);
+  }
+  return theo < real ? theo : real;
+}
+
 // Slipper i: compliance, sub-cycled contact, guide. Writes SLIDER_OUT outputs.
-static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slider* sl, double* out) {
+static int slider_forces(const mjModel* m, mjData* d, const Sled* s, Slider* sl, double* out) {
   const double* R = d->xmat + 9 * sl->body;
   const double* xb = d->xpos + 3 * sl->body;
   int offtrack = 0;
@@ -611,6 +663,7 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
     for (int c = 0; c < 3; c++) vo[k][c] = v0[c] - Js[c] * s_dot0 - Jh[k][c] * h_dot0;
     double zr, dzr;
     offtrack |= rail_eval2(s, s->z[r], s->dz[r], p0[k][0], &zr, &dzr, &ddzr0[k]);
+    if (s->revise) zr = dzr = ddzr0[k] = 0.0;  // the shoe edges meet the base level; irregularity via the nodes
     zr0[k] = zr + zc;
     dzr0[k] = dzr;
     double dtop = zr + zc - p0[k][2], rtop = dzr * v0[0] - v0[2];
@@ -685,6 +738,35 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
     ds += h * vs_;
     dh += h * vh;
   }
+  // MuJoCo's semi-implicit step will move the two dofs by dt * (new velocity); the sub-cycled path
+  // moved them by ds, dh. `advance` adds the difference, so the slipper follows the sub-step
+  // trajectory (0 when N = 1) while the velocities stay MuJoCo's coupled ones.
+  sl->corr_s = ds - s->dt * vs_;
+  sl->corr_h = dh - s->dt * vh;
+
+  // --- revise method (000 paper): additional force of the irregularity at the shoe's contact nodes
+  double frev = 0, drev = 0, Frev[3] = {0, 0, 0}, Trev[3] = {0, 0, 0};
+  if (s->revise) {
+    for (int i = 0; i < s->rnodes; i++) {
+      double lx = sl->px[0] + (sl->px[NPT - 1] - sl->px[0]) * (i + 0.5) / s->rnodes;
+      double rr[3] = {R[0] * lx + R[2] * sl->pz, R[3] * lx + R[5] * sl->pz, R[6] * lx + R[8] * sl->pz}, w[3];
+      double p[3] = {xb[0] + rr[0], xb[1] + rr[1], xb[2] + rr[2]};
+      cross3(vel, rr, w);
+      double vx = vel[3] + w[0], vz = vel[5] + w[2];
+      double ir, dir;
+      offtrack |= rail_eval(s, s->z[r], s->dz[r], p[0], &ir, &dir);
+      double delta = revise_deformation(s, p[2] - zc, ir, dir, vx, vz);
+      if (delta <= 0) continue;
+      double f = s->rk * delta + s->rc * (dir * vx - vz);
+      if (f <= 0) continue;
+      double fx = -friction_mu(vx, s->mus, s->mud, s->vs, s->vd) * f;
+      double F[3] = {fx, 0, f}, t[3];
+      cross3(rr, F, t);
+      for (int c = 0; c < 3; c++) { Frev[c] += F[c]; Trev[c] += t[c]; }
+      frev += f;
+      drev = fmax(drev, delta);
+    }
+  }
 
   // --- planar pair: the slider stays in its rail's vertical-longitudinal plane
   double pc[3], vc[3], rc[3] = {R[2] * sl->pz, R[5] * sl->pz, R[8] * sl->pz}, wc[3];
@@ -717,7 +799,8 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
   double tg[3], fgv[3] = {0, fg, 0};
   cross3(rc, fgv, tg);
   for (int c = 0; c < 3; c++) Ttot[c] += tg[c];
-  double Fcon[3] = {0, 0, 0};
+  double Fcon[3] = {Frev[0], Frev[1], Frev[2]};
+  for (int c = 0; c < 3; c++) { Ftot[c] += Frev[c]; Ttot[c] += Trev[c]; }
   for (int k = 0; k < NPT; k++) {
     double F[3] = {Fsum[k][0] / N, Fsum[k][1] / N, Fsum[k][2] / N}, rr[3], t[3];
     for (int c = 0; c < 3; c++) rr[c] = p0[k][c] - xb[c];
@@ -744,6 +827,7 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, const Slide
     out[15 + k] = nside[k] / N;
   }
   out[17] = roll; out[18] = yaw; out[19] = N;
+  out[20] = frev; out[21] = drev;
   return offtrack;
 }
 
@@ -812,6 +896,17 @@ static void sled_copy(mjData* dest, const mjModel* m, const mjData* src, int ins
   dest->plugin_data[inst] = (uintptr_t)sled_parse(m, inst);
 }
 
+static void sled_advance(const mjModel* m, mjData* d, int inst) {
+  Sled* s = (Sled*)d->plugin_data[inst];
+  if (!s) return;
+  for (int i = 0; i < s->nslider; i++) {
+    Slider* sl = &s->sl[i];
+    d->qpos[m->jnt_qposadr[sl->slide_jnt]] += sl->corr_s;
+    d->qpos[m->jnt_qposadr[sl->pitch_jnt]] += sl->corr_h;
+    sl->corr_s = sl->corr_h = 0;
+  }
+}
+
 static void sled_compute(const mjModel* m, mjData* d, int inst, int capability) {
   Sled* s = (Sled*)d->plugin_data[inst];
   if (!s) return;
@@ -859,5 +954,6 @@ mjPLUGIN_LIB_INIT(rocketsled_sled) {
   plugin.copy = sled_copy;
   plugin.reset = sled_reset;
   plugin.compute = sled_compute;
+  plugin.advance = sled_advance;
   mjp_registerPlugin(&plugin);
 }
