@@ -2,7 +2,7 @@
   <compiler angle="radian" inertiafromgeom="false"/>
 
   <option timestep="1e-05">
-    <flag contact="disable"/>
+    <flag constraint="disable" contact="disable" eulerdamp="disable"/>
   </option>
 
   <size nkey="1"/>

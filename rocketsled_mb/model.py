@@ -191,8 +191,10 @@ def build(s: Scenario, modal_basis=None) -> Built:
     spec.option.timestep = s.run.dt
     spec.option.gravity = [0.0, 0.0, -s.environment.gravity]
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
-    # no MuJoCo collision: every contact force is the plugin's
-    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    # no MuJoCo collision or constraint: every contact and guide force is the plugin's. Modal damping
+    # is integrated explicitly (checked below) to skip Euler's second factorisation.
+    D = mujoco.mjtDisableBit
+    spec.option.disableflags |= D.mjDSBL_CONTACT | D.mjDSBL_CONSTRAINT | D.mjDSBL_EULERDAMP
     spec.visual.map.znear = 0.01
     spec.stat.extent = 6.0
     spec.stat.center = [3.0, 0.0, 0.3]
@@ -211,6 +213,12 @@ def build(s: Scenario, modal_basis=None) -> Built:
     # modal coordinates first, so their qpos and dof addresses coincide (the plugin checks)
     mode_names = []
     if modal_basis is not None:
+        w_max = 2 * math.pi * float(np.max(modal_basis.freq_hz))
+        z_max = float(np.max(np.asarray(modal_basis.damping) * 2 * math.pi * np.asarray(modal_basis.freq_hz))) / w_max
+        if w_max * s.run.dt > 1.0 or 2 * z_max * w_max * s.run.dt > 1.0:
+            raise InputError("flex.n_modes", len(modal_basis.freq_hz),
+                             f"modes the explicit step can carry: the highest, {w_max / 2 / math.pi:.0f} Hz, "
+                             f"needs run.dt <= {1 / w_max / max(1.0, 2 * z_max):.2e} s (or fewer modes / flex.f_max)")
         for j, (f, z) in enumerate(zip(modal_basis.freq_hz, modal_basis.damping)):
             w = 2 * math.pi * float(f)
             name = f"driver/mode_{j + 1:02d}"

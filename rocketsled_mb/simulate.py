@@ -22,6 +22,7 @@ from rocketsled_mb.scenario import Scenario
 G0 = 9.80665
 MAX_PENETRATION_M = 5e-3   # deeper than this (or 5x the rest penetration) is a wedged or broken model (REFERENCE §2)
 MAX_HEAVE_M = 0.05         # a sled this far off its rest height has left the rail
+CHECK_BLOCK = 20           # samples per divergence check (1 ms at 20 kHz)
 
 
 @dataclass
@@ -110,6 +111,29 @@ class Simulation:
         t_wall = time.perf_counter()
         last_print = 0.0
         i = 0
+        def check(lo, hi):
+            """First sample in [lo, hi) that is diverged, wedged or off the rail: (index, message) or None."""
+            bad = ~np.isfinite(qacc[lo:hi, 0]) | ~np.isfinite(qpos[lo:hi, dz_adr])
+            pens = pst[lo:hi][:, pen_idx]
+            heave = np.abs(qpos[lo:hi, dz_adr] - z0)
+            off = pst[lo:hi, off_idx] != 0
+            for k in range(hi - lo):
+                t_k = tt[lo + k]
+                if bad[k]:
+                    return lo + k, f"t = {t_k:.6f} s: the state became non-finite (NaN)"
+                if pens[k].max() > pen_limit:
+                    w = int(np.argmax(pens[k]))
+                    return lo + k, (f"t = {t_k:.6f} s: slipper {self.sliders[w]} penetration {pens[k, w] * 1e3:.2f} mm "
+                                    f"> {pen_limit * 1e3:.1f} mm (wedged or diverging)")
+                if heave[k] > MAX_HEAVE_M:
+                    return lo + k, (f"t = {t_k:.6f} s: driver sled heave {qpos[lo + k, dz_adr] - z0:+.3f} m: "
+                                    "it left the rail")
+                if off[k]:
+                    return lo + k, (f"t = {t_k:.6f} s: a slipper left the rail-profile table "
+                                    f"(x = {qpos[lo + k, self.free_adr['driver'][0]]:.1f} m; lengthen track.length)")
+            return None
+
+        checked = 0
         try:
             for i in range(n_out):
                 if i > 0 and every > 1:
@@ -121,29 +145,23 @@ class Simulation:
                 mujoco.mj_step2(m, d)
                 qacc[i] = d.qacc
                 pst[i] = d.plugin_state
-                # cheap divergence checks on the sample
-                if not np.isfinite(qacc[i, 0]) or not np.isfinite(qpos[i, dz_adr]):
-                    raise SimulationError(f"t = {tt[i]:.6f} s: the state became non-finite (NaN)")
-                pens = pst[i, pen_idx]
-                k = int(np.argmax(pens))
-                if pens[k] > pen_limit:
-                    raise SimulationError(f"t = {tt[i]:.6f} s: slipper {self.sliders[k]} penetration "
-                                          f"{pens[k] * 1e3:.2f} mm > {pen_limit * 1e3:.1f} mm (wedged or diverging)")
-                if d.warning[badqacc].number != n_bad0:
-                    # MuJoCo reset the state after a non-finite acceleration: the run is void from here
-                    raise SimulationError(f"t = {tt[i]:.6f} s: the integration diverged (non-finite acceleration, "
-                                          f"MuJoCo reset the state); reduce run.dt")
-                if abs(qpos[i, dz_adr] - z0) > MAX_HEAVE_M:
-                    raise SimulationError(f"t = {tt[i]:.6f} s: driver sled heave {qpos[i, dz_adr] - z0:+.3f} m: it left the rail")
-                if pst[i, off_idx] != 0:
-                    raise SimulationError(f"t = {tt[i]:.6f} s: a slipper left the rail-profile table "
-                                          f"(x = {qpos[i, self.free_adr['driver'][0]]:.1f} m; lengthen track.length)")
-                if progress and time.perf_counter() - last_print > 0.5:
-                    last_print = time.perf_counter()
-                    el = last_print - t_wall
-                    sys.stderr.write(f"\r  t = {tt[i]:6.3f} s  v = {qvel[i, 0]:6.1f} m/s  x = {qpos[i, 0]:7.1f} m"
-                                     f"  wall {el:6.1f} s  ({tt[i] / max(el, 1e-9):.2f}x real time)   ")
-                    sys.stderr.flush()
+                # divergence checks in blocks of samples (vectorised; the run stops at the first bad one)
+                if i + 1 - checked >= CHECK_BLOCK or i == n_out - 1:
+                    found = check(checked, i + 1)
+                    checked = i + 1
+                    if found:
+                        i, msg = found
+                        raise SimulationError(msg)
+                    if d.warning[badqacc].number != n_bad0:
+                        # MuJoCo reset the state after a non-finite acceleration: the run is void from here
+                        raise SimulationError(f"t = {tt[i]:.6f} s: the integration diverged (non-finite "
+                                              f"acceleration, MuJoCo reset the state); reduce run.dt")
+                    if progress and time.perf_counter() - last_print > 0.5:
+                        last_print = time.perf_counter()
+                        el = last_print - t_wall
+                        sys.stderr.write(f"\r  t = {tt[i]:6.3f} s  v = {qvel[i, 0]:6.1f} m/s  x = {qpos[i, 0]:7.1f} m"
+                                         f"  wall {el:6.1f} s  ({tt[i] / max(el, 1e-9):.2f}x real time)   ")
+                        sys.stderr.flush()
         except SimulationError as e:
             error = str(e)
             n_out = i + 1

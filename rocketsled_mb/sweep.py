@@ -501,9 +501,24 @@ def _async_raise(tid: int, exc) -> None:
     ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(tid), ctypes.py_object(exc) if exc else None)
 
 
+def _block_sigint():
+    import signal
+    if hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread():
+        return signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    return None
+
+
+def _restore_mask(mask) -> None:
+    import signal
+    if mask is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
 def _process_main(task, conn):
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent decides about interruptions
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})   # blocked by the parent around fork
     try:
         conn.send(run_case(task))
     finally:
@@ -552,7 +567,12 @@ class ProcessEngine:
                     t = queue.pop()
                     rconn, wconn = self.ctx.Pipe(duplex=False)
                     p = self.ctx.Process(target=_process_main, args=(t, wconn), name=f"sweep-{t['case']}", daemon=True)
-                    p.start()
+                    # a Ctrl-C during fork would hit an at-fork handler, which swallows it: hold it until after
+                    old_mask = _block_sigint()
+                    try:
+                        p.start()
+                    finally:
+                        _restore_mask(old_mask)
                     wconn.close()
                     running[p.sentinel] = (p, rconn, t)
                 ready = set(wait([c for _, c, _ in running.values()] + list(running), timeout=1.0))
