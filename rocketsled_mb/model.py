@@ -67,6 +67,10 @@ def rail_profile(s: Scenario) -> track.RailProfile:
         file=str(resolve_path(s, t.file)) if t.file else None, file_unit=t.file_unit,
         sleeper_spacing_m=t.sleeper_spacing, sleeper_amplitude_m=t.sleeper_sag, alignment=t.alignment,
     )
+    if t.rails == "identical":
+        prof = track.RailProfile(x0=prof.x0, dx=prof.dx, z_left=prof.z_left, z_right=prof.z_left,
+                                 y_left=prof.y_left, y_right=prof.y_left, dz_left=prof.dz_left,
+                                 dz_right=prof.dz_left, dy_left=prof.dy_left, dy_right=prof.dy_left)
     if t.fade_in <= 0:
         return prof
     x = prof.x

@@ -67,6 +67,8 @@ class Track:
     sleeper_spacing: float = q("m", 0.5, positive=True)
     sleeper_sag: float = q("m", 0.0, nonneg=True)
     alignment: bool = opt(True)
+    rails: str = opt("independent", choices=("independent", "identical"),
+                     doc="identical: both rails carry the left rail's profile (the paper's symmetric half model: no cross-level)")
     fade_in: float = q("m", 2.0, nonneg=True, doc="irregularity faded in over this length ahead of the front slipper")
     points_n: int = opt(20)
     file: str = opt("")

@@ -21,7 +21,7 @@ from rocketsled_mb.scenario import Scenario
 
 G0 = 9.80665
 MAX_PENETRATION_M = 5e-3   # deeper than this (or 5x the rest penetration) is a wedged or broken model (REFERENCE §2)
-MAX_HEAVE_M = 0.05         # a sled this far off its rest height has left the rail
+LEAVE_MARGIN_M = 5e-3      # a shoe this far above the rail top beyond its hook clearance has left the rail
 CHECK_BLOCK = 20           # samples per divergence check (1 ms at 20 kHz)
 
 
@@ -102,7 +102,8 @@ class Simulation:
         pen_idx = [i * len(contact.SLIDER_FIELDS) + 6 for i in range(nsl)]
         off_idx = nsl * len(contact.SLIDER_FIELDS) + 6
         dz_adr = self.free_adr["driver"][0] + 2
-        z0 = d.qpos[dz_adr]
+        gap_idx = [i * len(contact.SLIDER_FIELDS) + 7 for i in range(nsl)]
+        leave_limit = s.slipper.vertical_clearance + LEAVE_MARGIN_M
         mujoco.mj_forward(m, d)
         pen_limit = max(MAX_PENETRATION_M, 5.0 * float(np.max(d.plugin_state[pen_idx])))
         badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
@@ -115,7 +116,7 @@ class Simulation:
             """First sample in [lo, hi) that is diverged, wedged or off the rail: (index, message) or None."""
             bad = ~np.isfinite(qacc[lo:hi, 0]) | ~np.isfinite(qpos[lo:hi, dz_adr])
             pens = pst[lo:hi][:, pen_idx]
-            heave = np.abs(qpos[lo:hi, dz_adr] - z0)
+            gaps = pst[lo:hi][:, gap_idx]
             off = pst[lo:hi, off_idx] != 0
             for k in range(hi - lo):
                 t_k = tt[lo + k]
@@ -125,8 +126,10 @@ class Simulation:
                     w = int(np.argmax(pens[k]))
                     return lo + k, (f"t = {t_k:.6f} s: slipper {self.sliders[w]} penetration {pens[k, w] * 1e3:.2f} mm "
                                     f"> {pen_limit * 1e3:.1f} mm (wedged or diverging)")
-                if heave[k] > MAX_HEAVE_M:
-                    return lo + k, (f"t = {t_k:.6f} s: driver sled heave {qpos[lo + k, dz_adr] - z0:+.3f} m: "
+                if gaps[k].max() > leave_limit:
+                    w = int(np.argmax(gaps[k]))
+                    return lo + k, (f"t = {t_k:.6f} s: slipper {self.sliders[w]} is {gaps[k, w] * 1e3:.1f} mm above the "
+                                    f"rail top, beyond its {s.slipper.vertical_clearance * 1e3:.1f} mm hook clearance: "
                                     "it left the rail")
                 if off[k]:
                     return lo + k, (f"t = {t_k:.6f} s: a slipper left the rail-profile table "
