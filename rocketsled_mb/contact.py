@@ -282,6 +282,15 @@ class ReferenceLaw:
             phi = _numbers(cfg["phi_drag"]).reshape(nm, 3) if (nm and not self.drags) else None
             self.drags.append(dict(body=model.body(w[0]).id, point=np.array([float(x) for x in w[1:4]]),
                                    kq=float(w[4]), table=tab if len(tab) >= 2 else None, phi=phi))
+        # elastic-deformation revise method (000 paper), contact_model 1: the shoe edges meet the rail's
+        # base level by IMPACT and the irregularity acts through `revise_nodes` nodes per shoe
+        cm = cfg.get("contact_model", "").strip()
+        self.revise = bool(cm) and int(float(cm.split()[0])) == 1
+        if self.revise:
+            rv = _numbers(cfg["revise"])
+            self.rk, self.rc, self.rnodes, self.revise_theoretical = float(rv[0]), float(rv[1]), int(rv[2]), int(rv[3])
+            cv = _numbers(cfg["revise_curve"]).reshape(-1, 2)
+            self.curve_v, self.curve_d = cv[:, 0].copy(), cv[:, 1].copy()
         self.outputs = None   # outputs of the last installed-callback evaluation
 
     @classmethod
@@ -414,6 +423,8 @@ class ReferenceLaw:
         zr, dzr, off = self._rail(self.tz, self.tdz, rail, p0[..., 0])
         ddzr0 = self._curv
         offtrack |= off.any(axis=1)
+        if self.revise:   # the shoe edges meet the base level; the irregularity acts through the revise nodes
+            zr, dzr, ddzr0 = np.zeros_like(zr), np.zeros_like(dzr), np.zeros_like(ddzr0)
         linear = self.rail_in_substeps == "linearised"
         zr0, dzr0 = zr + zc, dzr
         dtop = zr + zc - p0[..., 2]
@@ -450,6 +461,8 @@ class ReferenceLaw:
             if linear:   # step-start height and slope, extrapolated along the point's travel
                 dxk = p[..., 0] - p0[..., 0]
                 zr, dzr = zr0 + (dzr0 + 0.5 * ddzr0 * dxk) * dxk, dzr0 + ddzr0 * dxk
+            elif self.revise:
+                zr, dzr = zc + 0.0 * p[..., 0], np.zeros_like(p[..., 0])
             else:
                 zr, dzr, _ = self._rail(self.tz, self.tdz, rail, p[..., 0])
                 zr = zr + zc
@@ -495,6 +508,12 @@ class ReferenceLaw:
         # the plugin's advance moves the two dofs onto the sub-step path (see sled.c: corr_s, corr_h)
         self._corr = (ds - dt * vs, dh - dt * vh)
 
+        # revise method (000 paper): additional force of the irregularity at the shoe's contact nodes
+        Frev, Trev, frev, drev = np.zeros((ns, 3)), np.zeros((ns, 3)), np.zeros(ns), np.zeros(ns)
+        if self.revise:
+            Frev, Trev, frev, drev, off = self._revise(R, xb, vel)
+            offtrack |= off
+
         # planar pair: lateral guide (planar guidance), roll and yaw held against the rail's direction
         rc = R[:, :, 2] * self.pz
         pc = xb + rc
@@ -515,14 +534,14 @@ class ReferenceLaw:
         yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0]) - np.arctan(dyr)
         Fgv = np.stack([np.zeros(ns), fg, np.zeros(ns)], axis=-1)
         Fcon = Fsum / N[:, None, None]                                   # step-averaged contact force per point
-        Ftot = Fgv + Fcon.sum(axis=1)
+        Ftot = Fgv + Fcon.sum(axis=1) + Frev
         Ttot = (np.stack([-self.kroll * roll - self.croll * vel[:, 0], np.zeros(ns),
                           -self.kyaw * yaw - self.cyaw * vel[:, 2]], axis=-1)
-                + _cross(rc, Fgv) + _cross(p0 - xb[:, None, :], Fcon).sum(axis=1))
+                + _cross(rc, Fgv) + _cross(p0 - xb[:, None, :], Fcon).sum(axis=1) + Trev)
         for i in range(ns):
             self._apply(m, d, q, Ftot[i], Ttot[i], xb[i], self.body[i])
             if self.has_phi[i]:   # transmitted through the pin (slider inertia neglected)
-                Fc = Fcon[i].sum(axis=0)
+                Fc = Fcon[i].sum(axis=0) + Frev[i]
                 self._modal_force(d, q, self.phi[i], np.array([Fc[0], Fc[1] + fg[i], 0.0]))
 
         # outputs (SLIDER_FIELDS)
@@ -535,7 +554,34 @@ class ReferenceLaw:
         o[:, 10] = (nt > 0) * STATE_TOP + (nh > 0) * STATE_HOOK + (nsd > 0) * STATE_SIDE
         o[:, 11:13], o[:, 13:15], o[:, 15:17] = ntop / N[:, None], nhook / N[:, None], nside / N[:, None]
         o[:, 17], o[:, 18], o[:, 19] = roll, yaw, N
+        o[:, 20], o[:, 21] = frev, drev
         return bool(offtrack.any())
+
+    def _revise(self, R, xb, vel):
+        """The revise block of every slipper (rocketsled_mb.revise, steps 1-5) at `rnodes` nodes per shoe, evenly
+        spaced between the shoe's edge points at the shoe bottom, from the step-start state.
+
+        Returns the total force and torque about the slider origin (ns, 3) each, Σ node normal force and the
+        largest deformation of a force-carrying node (ns,) each, and the off-track flags.
+        """
+        from rocketsled_mb import revise as rv
+        ns, n = len(self.body), self.rnodes
+        lx = self.px[0] + (self.px[-1] - self.px[0]) * rv.node_fractions(n)
+        loc = np.stack([lx, np.zeros(n), np.full(n, self.pz)], axis=-1)           # (n, 3)
+        rr = _rot(R[:, None], np.broadcast_to(loc, (ns, n, 3)))                 # (ns, n, 3)
+        p = xb[:, None, :] + rr
+        v = vel[:, None, 3:] + _cross(np.broadcast_to(vel[:, None, :3], rr.shape), rr)
+        vx, vz = v[..., 0], v[..., 2]
+        rail = np.broadcast_to(self.rail[:, None], (ns, n))
+        ir, dir_, off = self._rail(self.tz, self.tdz, rail, p[..., 0])
+        mode = "theoretical" if self.revise_theoretical else "revised"
+        delta = rv.deformation(p[..., 2] - self.rail_z[rail], ir, dir_, vx, vz, self.curve_v, self.curve_d, mode)
+        f = rv.node_force(delta, dir_, vx, vz, self.rk, self.rc)
+        fx = -self._mu(vx) * f
+        F = np.stack([fx, np.zeros_like(f), f], axis=-1)
+        carrying = f > 0
+        return (F.sum(axis=1), _cross(rr, F).sum(axis=1), f.sum(axis=1),
+                np.where(carrying, delta, 0.0).max(axis=1), off.any(axis=1))
 
     def _bumper(self, m, d, q, bu) -> float:
         """Push-only spring-damper along x between two bodies (or a body and the ground stop)."""

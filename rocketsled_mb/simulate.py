@@ -103,9 +103,10 @@ class Simulation:
         off_idx = nsl * len(contact.SLIDER_FIELDS) + 6
         dz_adr = self.free_adr["driver"][0] + 2
         gap_idx = [i * len(contact.SLIDER_FIELDS) + 7 for i in range(nsl)]
-        leave_limit = s.slipper.vertical_clearance + LEAVE_MARGIN_M
         mujoco.mj_forward(m, d)
         pen_limit = max(MAX_PENETRATION_M, 5.0 * float(np.max(d.plugin_state[pen_idx])))
+        # above the rail top by more than the hook clearance plus a hook penetration past the bound
+        leave_limit = s.slipper.vertical_clearance + max(LEAVE_MARGIN_M, pen_limit)
         badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
         n_bad0 = d.warning[badqacc].number
         error = None

@@ -27,7 +27,7 @@ Outputs in the sweep folder:
 Engines (measured on this project's run loop, see `sweep_throughput`): `mujoco.mj_step` releases
 the GIL, but `Simulation.run` holds it between its short mj_step calls (it samples every few
 steps), so threads serialise on that share; the default `process` engine runs each case in its own
-forked process (cheap, crash-isolated, killable), `thread` runs them on
+forked worker process (one case at a time per worker: crash-attributable, killable), `thread` runs them on
 threads of this process, `dask` as tasks on a Dask cluster (`--dask ADDRESS` or `--dask local`).
 """
 from __future__ import annotations
@@ -514,26 +514,60 @@ def _restore_mask(mask) -> None:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
-def _process_main(task, conn):
+def _worker_main(conn):
+    """A process engine worker: runs the cases it receives until told to stop (None) or orphaned."""
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent decides about interruptions
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})   # blocked by the parent around fork
-    try:
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            break
+        if task is None:
+            break
         conn.send(run_case(task))
-    finally:
-        conn.close()
+    conn.close()
 
 
 _SIGNALS = {9: "SIGKILL", 11: "SIGSEGV", 6: "SIGABRT", 7: "SIGBUS", 15: "SIGTERM", 8: "SIGFPE"}
 
 
-class ProcessEngine:
-    """Each case in its own process, forked from this one (which has the package imported).
+class _Worker:
+    def __init__(self, ctx):
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(target=_worker_main, args=(child,), name="sweep-worker", daemon=True)
+        # a Ctrl-C during fork would hit an at-fork handler, which swallows it: hold it until after
+        old_mask = _block_sigint()
+        try:
+            self.proc.start()
+        finally:
+            _restore_mask(old_mask)
+        child.close()
+        self.task = None
 
-    A fork per case costs milliseconds (cases cost seconds), keeps no memory between cases, and
-    makes a crash (a segfault in native code) that case's recorded error instead of the sweep's
-    end. An interruption terminates the running cases' processes (they are not saved).
+    def stop(self, kill: bool):
+        try:
+            if kill:
+                self.proc.terminate()
+            else:
+                self.conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self.proc.join(timeout=None if kill else 10)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+        self.conn.close()
+
+
+class ProcessEngine:
+    """Cases on worker processes forked from this one (which has the package imported).
+
+    Each worker runs one case at a time, so a crash (a segfault in native code) is known to be
+    that case's: it is recorded as the case's error and a fresh worker takes over. An
+    interruption terminates the workers that are running cases (those cases are not saved).
     """
     name = "process"
 
@@ -541,8 +575,11 @@ class ProcessEngine:
         import multiprocessing as mp
         self.workers = max(1, int(workers))
         self.leftover: list[dict] = []
+        self._idle: list[_Worker] = []
+        # import here what a case imports on first use, so that no worker pays for it
+        from rocketsled_mb import flex, modal, report, signals, simulate  # noqa: F401
         # fork: the child has everything imported already and does not re-run the caller's main
-        # module (forkserver and spawn do, which re-runs an unguarded user script in every case)
+        # module (forkserver and spawn do, which re-runs an unguarded user script in every worker)
         if sys.platform.startswith("linux"):
             self.ctx = mp.get_context("fork")
         else:  # pragma: no cover - macOS/Windows: spawn (the main module needs `if __name__ == "__main__":`)
@@ -555,60 +592,60 @@ class ProcessEngine:
         self.close()
 
     def close(self):
-        pass
+        while self._idle:
+            self._idle.pop().stop(kill=False)
 
     def imap(self, tasks):
         from multiprocessing.connection import wait
         queue = list(tasks)[::-1]
-        running = {}   # sentinel -> (process, parent_conn, task)
+        busy: list[_Worker] = []
         try:
-            while queue or running:
-                while queue and len(running) < self.workers:
-                    t = queue.pop()
-                    rconn, wconn = self.ctx.Pipe(duplex=False)
-                    p = self.ctx.Process(target=_process_main, args=(t, wconn), name=f"sweep-{t['case']}", daemon=True)
-                    # a Ctrl-C during fork would hit an at-fork handler, which swallows it: hold it until after
-                    old_mask = _block_sigint()
+            while queue or busy:
+                while queue and len(busy) < self.workers:
+                    w = self._idle.pop() if self._idle else _Worker(self.ctx)
+                    w.task = queue.pop()
                     try:
-                        p.start()
-                    finally:
-                        _restore_mask(old_mask)
-                    wconn.close()
-                    running[p.sentinel] = (p, rconn, t)
-                ready = set(wait([c for _, c, _ in running.values()] + list(running), timeout=1.0))
-                for sentinel, (p, conn, t) in list(running.items()):
-                    if conn not in ready and sentinel not in ready:
+                        w.conn.send(w.task)
+                    except OSError:           # an idle worker that died meanwhile: a fresh one
+                        w.stop(kill=True)
+                        w2 = _Worker(self.ctx)
+                        w2.task, w = w.task, w2
+                        w.conn.send(w.task)
+                    busy.append(w)
+                ready = set(wait([w.conn for w in busy] + [w.proc.sentinel for w in busy], timeout=1.0))
+                for w in list(busy):
+                    if w.conn not in ready and w.proc.sentinel not in ready:
                         continue
                     rec = None
-                    if conn.poll():
+                    if w.conn.poll():
                         try:
-                            rec = conn.recv()
+                            rec = w.conn.recv()
                         except (EOFError, OSError):
                             rec = None
-                    elif sentinel not in ready:
+                    elif w.proc.sentinel not in ready:
                         continue
-                    p.join()
-                    conn.close()
-                    del running[sentinel]
+                    busy.remove(w)
+                    t, w.task = w.task, None
                     if rec is None:
-                        code = p.exitcode
+                        w.proc.join()
+                        code = w.proc.exitcode
                         why = f"signal {_SIGNALS.get(-code, -code)}" if code is not None and code < 0 else f"exit code {code}"
+                        w.conn.close()
                         rec = {"case": t["case"], "key": t["key"], "index": t["index"], "params": t["params"],
                                "seed": t["seed"], "status": "failed", "error_type": "WorkerDied",
                                "error": f"the worker process running this case died ({why})", "traceback": None,
                                "summary": None, "metrics": None, "finished_utc": _now()}
+                    else:
+                        self._idle.append(w)
                     yield rec
         finally:
-            for p, conn, _ in running.values():
+            for w in busy:
                 try:
-                    if conn.poll():                      # finished while we were stopping: keep it
-                        self.leftover.append(conn.recv())
+                    if w.conn.poll():                      # finished while we were stopping: keep it
+                        self.leftover.append(w.conn.recv())
                 except (EOFError, OSError):
                     pass
-                p.terminate()
-            for p, conn, _ in running.values():
-                p.join()
-                conn.close()
+                w.stop(kill=True)
 
 
 class DaskEngine:

@@ -23,7 +23,11 @@ def _run(overrides):
     fs = s.run.output_rate
     t = r.time
     v = signals.cfc_filter(r["accel.ref.vertical"], fs, 60)
-    first, last = t < 0.5, t >= t[-1] - 0.5
+    # "first" window: the 0.4 s after the whole train is past the smooth start pad and the fade-in
+    # (the irregularity is at full amplitude from there), at ~80 m/s; "last": the final 0.4 s at ~230 m/s
+    x_full = s.product.slipper_x[1] + s.track.fade_in + s.product.x_front
+    t1 = t[np.argmax(r["driver.x"] > x_full)]
+    first, last = (t >= t1) & (t < t1 + 0.4), t >= t[-1] - 0.4
     out = report.summarize(r)
     out["rms_vertical_first_g"] = float(np.sqrt(np.mean(v[first] ** 2)))
     out["rms_vertical_last_g"] = float(np.sqrt(np.mean(v[last] ** 2)))
@@ -77,7 +81,9 @@ def test_speed_distance_and_contacts_are_physical(seeds):
 
 
 def test_vibration_grows_with_speed(seeds):
+    """On the fully rough track, filtered vertical RMS at ~230 m/s exceeds that at ~80 m/s (the 000 paper)."""
     for k, sm in seeds.items():
+        print(k, "vertical CFC60 RMS early", round(sm["rms_vertical_first_g"], 2), "late", round(sm["rms_vertical_last_g"], 2))
         assert sm["rms_vertical_last_g"] > sm["rms_vertical_first_g"], k
 
 

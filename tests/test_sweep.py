@@ -75,7 +75,7 @@ def test_process_engine_matches_lone_runs(tmp_path, lone):
     res = swm.run_sweep(sw, tmp_path / "out", workers=2, engine="process")
     assert res.engine == "process"
     _check_identical(res, lone)
-    assert len({r["pid"] for r in res.records.values()}) == 8      # one process per case
+    assert os.getpid() not in {r["pid"] for r in res.records.values()}   # ran in worker processes
 
 
 def test_dask_local_cluster_matches_lone_runs(tmp_path, lone):
