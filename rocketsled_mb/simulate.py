@@ -103,8 +103,9 @@ class Simulation:
         off_idx = nsl * len(contact.SLIDER_FIELDS) + 6
         dz_adr = self.free_adr["driver"][0] + 2
         gap_idx = [i * len(contact.SLIDER_FIELDS) + 7 for i in range(nsl)]
-        mujoco.mj_forward(m, d)
-        pen_limit = max(MAX_PENETRATION_M, 5.0 * float(np.max(d.plugin_state[pen_idx])))
+        # bound from the law's static penetration (the metre reading sits ~7.5 mm deep at rest)
+        rest_pen = max(pen for _, pen in mdl._static_state(s).values())
+        pen_limit = max(MAX_PENETRATION_M, 5.0 * rest_pen)
         # above the rail top by more than the hook clearance plus a hook penetration past the bound
         leave_limit = s.slipper.vertical_clearance + max(LEAVE_MARGIN_M, pen_limit)
         badqacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
@@ -123,15 +124,15 @@ class Simulation:
                 t_k = tt[lo + k]
                 if bad[k]:
                     return lo + k, f"t = {t_k:.6f} s: the state became non-finite (NaN)"
-                if pens[k].max() > pen_limit:
-                    w = int(np.argmax(pens[k]))
-                    return lo + k, (f"t = {t_k:.6f} s: slipper {self.sliders[w]} penetration {pens[k, w] * 1e3:.2f} mm "
-                                    f"> {pen_limit * 1e3:.1f} mm (wedged or diverging)")
                 if gaps[k].max() > leave_limit:
                     w = int(np.argmax(gaps[k]))
                     return lo + k, (f"t = {t_k:.6f} s: slipper {self.sliders[w]} is {gaps[k, w] * 1e3:.1f} mm above the "
                                     f"rail top, beyond its {s.slipper.vertical_clearance * 1e3:.1f} mm hook clearance: "
                                     "it left the rail")
+                if pens[k].max() > pen_limit:
+                    w = int(np.argmax(pens[k]))
+                    return lo + k, (f"t = {t_k:.6f} s: slipper {self.sliders[w]} penetration {pens[k, w] * 1e3:.2f} mm "
+                                    f"> {pen_limit * 1e3:.1f} mm (wedged or diverging)")
                 if off[k]:
                     return lo + k, (f"t = {t_k:.6f} s: a slipper left the rail-profile table "
                                     f"(x = {qpos[lo + k, self.free_adr['driver'][0]]:.1f} m; lengthen track.length)")

@@ -92,7 +92,9 @@ def test_reference_curve_is_plausible(ref_motor):
     assert 15 <= len(t) <= 25
     assert t[-1] <= 1.95 and f[-1] == 0.0
     assert t[np.argmax(f)] <= 0.1  # quick rise
-    assert 5.7e5 <= f.max() <= 6.1e5  # ≈ 16 g on ~3700 kg plus friction
+    # ≈ 15-16 g on the ~3700 kg train at ignition (the curve was scaled by 0.96 so the reference run's
+    # CFC60 longitudinal peak, thrust plus friction spikes, is 16 g: models/motors/README.md)
+    assert 5.4e5 <= f.max() <= 6.1e5
     dense = ref_motor.spline(np.linspace(0.0, t[-1], 20001))
     assert dense.min() >= -1e-6  # Akima does not dip below 0 on this table
     assert dense.max() <= 1.001 * f.max()  # and hardly overshoots the peak
