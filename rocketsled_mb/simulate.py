@@ -74,6 +74,10 @@ class Simulation:
         self.built = mdl.build(scenario, modal_basis)
         self.model = self.built.spec.compile()
         self.data = mujoco.MjData(self.model)
+        self._burn = None
+        if scenario.thrust.burn_model == "varying":
+            rid = self.model.body("driver/rocket").id
+            self._burn = (rid, scenario.rocket.mass, self.model.body_inertia[rid].copy(), mdl.motors(scenario))
         self.reset()
         m = self.model
         self.sliders = [f"{sl}/slider_{c}" for sl in mdl.SLEDS for c in mdl.CORNERS]
@@ -82,6 +86,15 @@ class Simulation:
 
     def reset(self):
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("rest").id)
+        if self._burn is not None:
+            self._set_rocket_mass(0.0)
+
+    def _set_rocket_mass(self, t: float) -> None:
+        """thrust.burn_model = "varying": the rocket body carries its propellant left at time t [s]."""
+        rid, mass0, inertia0, motors = self._burn
+        mass = mass0 + sum(float(mo.propellant_left(t)) for mo in motors)
+        self.model.body_mass[rid] = mass
+        self.model.body_inertia[rid] = inertia0 * (mass / (mass0 + sum(mo.propellant_kg for mo in motors)))
 
     def run(self, duration: float | None = None, progress: bool | None = None) -> RunResult:
         """Simulate from rest; returns channels sampled at the scenario's output rate."""
@@ -143,6 +156,9 @@ class Simulation:
             for i in range(n_out):
                 if i > 0 and every > 1:
                     mujoco.mj_step(m, d, nstep=every - 1)
+                if self._burn is not None:
+                    # the propellant burns off at the output rate (a few grams per sample)
+                    self._set_rocket_mass(d.time)
                 mujoco.mj_step1(m, d)
                 tt[i] = d.time
                 qpos[i] = d.qpos

@@ -278,3 +278,31 @@ def test_bad_pieces_and_equivalent_input():
     with pytest.raises(InputError) as e:
         equivalent_thrust(1.0, 0.0, 0.0, 1.0, 1.0)
     assert e.value.field == "sled_mass_kg"
+
+
+def test_burn_models_equivalent_and_varying_mass_accelerate_alike():
+    """The 000 paper's constant-mass equivalent thrust F·M/(M+Mr−kt) and the true burning mass give the
+    same thrust-and-friction acceleration, F/(M+Mr−kt) − μd·g (friction scales with the weight in both);
+    they differ only where a force is not rescaled (drag, negligible here). Ignoring the propellant
+    ("none": constant mass M, unscaled thrust) overstates the acceleration by the propellant fraction."""
+    from rocketsled_mb import model as mdl, scenario
+    from rocketsled_mb.simulate import Simulation
+    base = ["run.duration='0.4 s'", "track.spectrum='none'", "run.output_rate='2 kHz'"]
+    acc = {}
+    for bm in ("equivalent", "varying", "none"):
+        s = scenario.load(Path(__file__).resolve().parents[1] / "models" / "paper_sled.toml",
+                          base + [f"thrust.burn_model='{bm}'"])
+        r = Simulation(s).run()
+        sel = (r.time > 0.15) & (r.time < 0.35)
+        acc[bm] = float(np.mean(np.gradient(r["driver.speed"], r.time)[sel]))
+        if bm == "varying":
+            M = mdl.system_mass(s, with_propellant=False)
+            mo = mdl.motors(s)
+            t = r.time[sel]
+            F = sum(m.thrust(t) for m in mo)
+            Mt = M + sum(m.propellant_left(t) for m in mo)
+            expected = float(np.mean(F / Mt)) - s.contact.mu_dynamic * s.environment.gravity
+    print(acc, expected)
+    assert acc["varying"] == pytest.approx(acc["equivalent"], rel=5e-3)
+    assert acc["varying"] == pytest.approx(expected, rel=2e-2)
+    assert acc["none"] > 1.08 * acc["equivalent"]
