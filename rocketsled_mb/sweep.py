@@ -24,11 +24,15 @@ Outputs in the sweep folder:
   motors.csv              side-by-side motor comparison when thrust.motors is swept
   plots/*.png             peak histograms and CDFs, peak vs each parameter, motor bars
 
-Engines (measured on this project's run loop, see `sweep_throughput`): `mujoco.mj_step` releases
-the GIL, but `Simulation.run` holds it between its short mj_step calls (it samples every few
-steps), so threads serialise on that share; the default `process` engine runs each case in its own
-forked worker process (one case at a time per worker: crash-attributable, killable), `thread` runs them on
-threads of this process, `dask` as tasks on a Dask cluster (`--dask ADDRESS` or `--dask local`).
+Engines, chosen by measurement (2-core VM, sweep_throughput on 0.5 s cases, quiet samples only):
+`mujoco.mj_step` releases the GIL (a Python thread runs at full speed beside it), but
+`Simulation.run` holds the GIL for about 15 % of its CPU time (its Python between the short
+mj_step calls at the 20 kHz output rate), so threads contend: 2 threads gave 1.4-1.7x one, 2
+worker processes 1.9-2.1x (the hardware gives 2.0x for two independent processes). The default
+`process` engine runs the cases on forked worker processes, one case at a time per worker (a
+crash is that case's recorded error; Ctrl-C terminates them); `thread` runs them on threads of
+this process; `dask` as tasks on a Dask cluster (`--dask ADDRESS` or `--dask local`). All run
+OpenBLAS single-threaded during cases: its threads only fought the other workers'.
 """
 from __future__ import annotations
 
@@ -61,7 +65,7 @@ SWEEP_KEYS = ("scenario", "name", "description", "seeds", "parameters", "overrid
 MOTORS_KEY = "thrust.motors"
 SEED_KEY = "track.seed"
 ENGINES = ("auto", "process", "thread")
-DEFAULT_ENGINE = "process"   # chosen by measurement: see the module docstring and sweep_throughput
+DEFAULT_ENGINE = "process"   # by measurement (module docstring): ~1.9x on 2 cores vs ~1.6x for threads
 STAT_PERCENTILES = (50, 95)
 DASK_INSTALL = 'pip install "rocketsled-mb[dask]"  (or: pip install "dask[distributed]")'
 _INTERRUPTED = "interrupted"
@@ -409,6 +413,58 @@ def _atomic_write_json(path: Path, obj) -> None:
 
 # ---------------------------------------------------------------- engines
 
+_BLAS_FUNCS = (("openblas_set_num_threads", "openblas_get_num_threads"),
+               ("openblas_set_num_threads64_", "openblas_get_num_threads64_"),
+               ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
+               ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"))
+_blas_libs: dict = {}   # path -> (set, get) or None
+
+
+def _blas_controls() -> list:
+    """(set, get) thread-count functions of every OpenBLAS loaded in this process (numpy's, scipy's)."""
+    import ctypes
+    try:
+        with open("/proc/self/maps") as f:
+            paths = sorted({ln.split()[-1] for ln in f if "openblas" in ln.lower() and "/" in ln})
+    except OSError:  # pragma: no cover - not Linux
+        paths = []
+    for path in paths:
+        if path in _blas_libs:
+            continue
+        _blas_libs[path] = None
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for s, g in _BLAS_FUNCS:
+            if hasattr(lib, s) and hasattr(lib, g):
+                setter, getter = getattr(lib, s), getattr(lib, g)
+                setter.argtypes, setter.restype, getter.restype = [ctypes.c_int], None, ctypes.c_int
+                _blas_libs[path] = (setter, getter)
+                break
+    return [_blas_libs[p] for p in paths if _blas_libs.get(p)]
+
+
+class single_threaded_blas:
+    """Context: OpenBLAS on one thread (restored after).
+
+    A case's dense algebra (modal solve, rail profile) is small: OpenBLAS's threads only contend
+    with the other workers' (measured on 2 cores: modal solve 0.04 s single-threaded, 0.05 to
+    0.18 s on two threads beside a second case). Results are the same bit for bit (the tests
+    compare sweep cases with lone runs on default threads).
+    """
+
+    def __enter__(self):
+        self.saved = [(s, g()) for s, g in _blas_controls()]
+        for s, _ in self.saved:
+            s(1)
+        return self
+
+    def __exit__(self, *exc):
+        for s, n in self.saved:
+            s(n)
+
+
 def available_workers() -> int:
     try:
         return max(1, len(os.sched_getaffinity(0)))
@@ -466,7 +522,10 @@ class ThreadEngine:
                 _async_raise(tid, KeyboardInterrupt)
 
     def imap(self, tasks):
-        tasks = list(tasks)
+        with single_threaded_blas():
+            yield from self._imap(list(tasks))
+
+    def _imap(self, tasks):
         if self.workers == 1 or len(tasks) <= 1:
             for t in tasks:
                 rec = run_case(t)
@@ -527,7 +586,9 @@ def _worker_main(conn):
             break
         if task is None:
             break
-        conn.send(run_case(task))
+        with single_threaded_blas():
+            rec = run_case(task)
+        conn.send(rec)
     conn.close()
 
 
@@ -804,6 +865,10 @@ def run_sweep(sweep: Sweep, out_dir, *, workers: int | None = None, engine: str 
     eng = make_engine(engine, workers, dask)
     log(f"sweep {sweep.name}: {len(cases)} cases, {len(existing)} finished before, {len(todo)} to run "
         f"on {eng.name} x {eng.workers}")
+    foreign = len({f.name for f in cases_dir.glob("case-*.json")} - {c.file_name for c in cases})
+    if foreign:
+        log(f"note: {foreign} case files in {cases_dir} are of another sweep definition (other scenario, "
+            "overrides or values): not used")
     interrupted = False
 
     def save(rec):
