@@ -1,7 +1,7 @@
 <mujoco model="paper_sled">
   <compiler angle="radian" inertiafromgeom="false"/>
 
-  <option timestep="1e-05">
+  <option timestep="2e-05">
     <flag constraint="disable" contact="disable" eulerdamp="disable"/>
   </option>
 
@@ -23,7 +23,7 @@
         <config key="vertical_clearance" value="0.003"/>
         <config key="lateral_clearance" value="0.003"/>
         <config key="guidance" value="0"/>
-        <config key="substeps" value="10"/>
+        <config key="substeps" value="20"/>
         <config key="guide_lateral" value="1000000000.0 700000.0"/>
         <config key="guide_roll" value="100000000.0 3000.0"/>
         <config key="guide_yaw" value="10000000.0 2000.0"/>

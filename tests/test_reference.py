@@ -96,7 +96,8 @@ def test_smooth_rail_glides_without_vertical_vibration():
 def test_time_step_convergence_on_statistics():
     """Halving dt moves the median of 8 seeds' peaks < 5 % and each axis' filtered RMS < 3 %."""
     base = _many([[f"track.seed={k}"] for k in SEEDS[:8]])
-    half = _many([[f"track.seed={k}", "run.dt='5e-6 s'"] for k in SEEDS[:8]])
+    dt = scenario.load(REFERENCE).run.dt
+    half = _many([[f"track.seed={k}", f"run.dt='{dt / 2!r} s'"] for k in SEEDS[:8]])
     for ax in ("vertical", "longitudinal"):
         a = np.median([r["peaks_g"][ax] for r in base])
         b = np.median([r["peaks_g"][ax] for r in half])
