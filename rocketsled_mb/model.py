@@ -127,10 +127,9 @@ def motors(s: Scenario) -> list[loads.Motor]:
 def drag_law(s: Scenario, sled: str) -> loads.DragLaw:
     d = getattr(s.drag, sled)
     if d.table:
-        import numpy as _np
         path = resolve_path(s, d.table)
         try:
-            tab = _np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+            tab = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
         except (OSError, ValueError) as e:
             raise InputError(f"drag.{sled}.table", d.table, f"a CSV speed_mps,force_n ({e})") from None
         return loads.DragLaw(speed_mps=tuple(tab[:, 0]), force_n=tuple(tab[:, 1]), where=f"drag.{sled}")

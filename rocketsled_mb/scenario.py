@@ -441,15 +441,25 @@ def _deepcopy(x):
     return x
 
 
-def load(path, overrides=()) -> Scenario:
-    """Read a scenario TOML file, apply `section.key=value` overrides, validate."""
+def read_toml(path, field: str = "scenario", what: str = "an existing TOML file") -> dict:
+    """A TOML file as a raw dict; a missing or malformed file is an InputError naming `field`."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise InputError("scenario", str(path), "an existing TOML file") from None
+        raise InputError(field, str(path), what) from None
     except tomllib.TOMLDecodeError as e:
-        raise InputError("scenario", str(path), f"valid TOML ({e})") from None
+        raise InputError(field, str(path), f"valid TOML ({e})") from None
+
+
+def apply_override(raw: dict, assignment: str) -> None:
+    """Apply one `section.key=value` override (as `--set`) to a raw scenario dict in place."""
+    _set_override(raw, assignment)
+
+
+def load(path, overrides=()) -> Scenario:
+    """Read a scenario TOML file, apply `section.key=value` overrides, validate."""
+    raw = read_toml(path)
     for a in overrides:
         _set_override(raw, a)
     return parse(raw, source=str(path))

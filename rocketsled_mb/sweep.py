@@ -51,7 +51,6 @@ import socket
 import sys
 import threading
 import time
-import tomllib
 import traceback
 import typing
 from pathlib import Path
@@ -297,12 +296,7 @@ def load_sweep(path, seeds=None, overrides=(), parameters: dict | None = None) -
     becomes that case's recorded error).
     """
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError("sweep", str(path), "an existing sweep or scenario TOML file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError("sweep", str(path), f"valid TOML ({e})") from None
+    raw = sc.read_toml(path, "sweep", "an existing sweep or scenario TOML file")
     is_sweep = isinstance(raw.get("scenario"), str) and "run" not in raw
     if is_sweep:
         for k in raw:
@@ -323,15 +317,10 @@ def load_sweep(path, seeds=None, overrides=(), parameters: dict | None = None) -
     else:
         scen_path, file_overrides, params_raw = path, [], {}
         file_seeds, name, description = None, None, ""
-    try:
-        base = tomllib.loads(scen_path.read_text())
-    except FileNotFoundError:
-        raise InputError("scenario", str(scen_path), "an existing scenario TOML file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError("scenario", str(scen_path), f"valid TOML ({e})") from None
+    base = sc.read_toml(scen_path, "scenario", "an existing scenario TOML file")
     all_overrides = tuple(file_overrides) + tuple(overrides)
     for a in all_overrides:
-        sc._set_override(base, a)
+        sc.apply_override(base, a)
     base_s = sc.parse(base, source=str(scen_path))       # the base scenario must be valid as it is
     if name is None:
         name = f"{base_s.name}-seeds"
