@@ -228,8 +228,8 @@ class ReferenceLaw:
               & (model.jnt_type[model.body_jntadr[pin]] == mujoco.mjtJoint.mjJNT_HINGE))
         if not ok.all():
             raise ValueError(f"sliders {[n for n, o in zip(names, ok) if not o]} lack the pin-hinge / slide+hinge layout")
-        self.slide_jnt, self.yaw_jnt, self.pitch_jnt = ja, ja + 1, model.body_jntadr[pin]
-        self.slide_dof, self.pitch_dof = model.jnt_dofadr[ja], model.jnt_dofadr[self.pitch_jnt]
+        self.slide_jnt, self.yaw_jnt, self.pin_jnt = ja, ja + 1, model.body_jntadr[pin]
+        self.slide_dof, self.pin_dof = model.jnt_dofadr[ja], model.jnt_dofadr[self.pin_jnt]
         self.slide_qadr = model.jnt_qposadr[ja]
         self.sled_body = [model.body(n).id for n in cfg["sleds"].split()]
 
@@ -413,9 +413,9 @@ class ReferenceLaw:
         p0 = xb[:, None, :] + _rot(R[:, None], np.broadcast_to(loc, (ns, K, 3)))
         v0 = vel[:, None, 3:] + _cross(vel[:, None, :3], p0 - xb[:, None, :])
         Js = d.xaxis[self.slide_jnt]                                         # (ns, 3)
-        axh, anh = d.xaxis[self.pitch_jnt], d.xanchor[self.pitch_jnt]
+        axh, anh = d.xaxis[self.pin_jnt], d.xanchor[self.pin_jnt]
         Jh = _cross(axh[:, None, :], p0 - anh[:, None, :])                   # (ns, K, 3)
-        s_dot0, h_dot0 = d.qvel[self.slide_dof], d.qvel[self.pitch_dof]
+        s_dot0, h_dot0 = d.qvel[self.slide_dof], d.qvel[self.pin_dof]
         vo = v0 - Js[:, None, :] * s_dot0[:, None, None] - Jh * h_dot0[:, None, None]
         rail = np.broadcast_to(self.rail[:, None], (ns, K))
         yc, zc = self.rail_y[rail], self.rail_z[rail]
@@ -442,7 +442,7 @@ class ReferenceLaw:
             pred += [pl, pl + re * dt, pr, pr - re * dt]
         pen_pred = np.maximum(0.0, np.max(np.stack(pred), axis=0).max(axis=1))
         Mss = d.M[m.M_rowadr[self.slide_dof] + m.M_rownnz[self.slide_dof] - 1]   # diagonal inertia of the dofs
-        Mhh = d.M[m.M_rowadr[self.pitch_dof] + m.M_rownnz[self.pitch_dof] - 1]
+        Mhh = d.M[m.M_rowadr[self.pin_dof] + m.M_rownnz[self.pin_dof] - 1]
         N = np.array([substep_count(p, M, substeps=self.substeps, dt=dt, k=self.k, exponent=self.e,
                                     damping=self.c, dmax=self.dmax) for p, M in zip(pen_pred, Mss)])
         h = dt / N
@@ -641,7 +641,7 @@ class ReferenceLaw:
         every mj_step when the law runs as a callback."""
         cs, ch = self._corr
         d.qpos[m.jnt_qposadr[self.slide_jnt]] += cs
-        d.qpos[m.jnt_qposadr[self.pitch_jnt]] += ch
+        d.qpos[m.jnt_qposadr[self.pin_jnt]] += ch
 
     def install(self, m=None):
         """Make this law MuJoCo's passive callback (adds qfrc to d.qfrc_passive; outputs in .outputs).

@@ -6,10 +6,13 @@
 //     underside (hook, after the vertical clearance), and in "gap" guidance against both rail-head
 //     sides (after the lateral clearance). The rail position and slope come from a cubic Hermite
 //     table of each rail's own profile, read at each contact point's own track position.
-//     The stiff law is sub-cycled: each slipper's heave (slide dof) and pitch (pin hinge dof) are
-//     integrated `substeps` times per MuJoCo step with everything else frozen, and the contact
-//     forces averaged over the step are applied (REFERENCE §2: explicit damping c = 1e7 N·s/m on a
-//     25 kg slipper needs dt <= 2e-6 otherwise).
+//     The stiff law is sub-cycled: each slipper's heave (slide dof) and its pin hinge dof (roll in
+//     the reference layout) are integrated up to `substeps` times per MuJoCo step with everything
+//     else frozen; the contact forces averaged over the step are applied, and `advance` moves the two
+//     dofs onto the sub-stepped path (REFERENCE §2: explicit damping c = 1e7 N·s/m on a 25 kg
+//     slipper needs dt <= 2e-6 otherwise).
+//   * optionally (contact_model 1) the 000 paper's elastic-deformation revise method: IMPACT against
+//     the rail's base level plus the revised additional force at nodes along each shoe;
 //   * the planar slider-rail pair as a stiff bilateral guide (lateral in "planar" guidance, roll and
 //     yaw always), because MuJoCo has no planar equality;
 //   * the slipper compliance along the pin-slider cylindrical pair (spring-damper), coupled to the
@@ -42,7 +45,7 @@ typedef struct {
 } Modes;
 
 typedef struct {
-  int body, slide_jnt, slide_dof, pitch_jnt, pitch_dof, yaw_jnt, rail, sled;
+  int body, slide_jnt, slide_dof, pin_jnt, pin_dof, yaw_jnt, rail, sled;
   double px[NPT], pz;    // contact point x offsets and shoe-bottom z in the slider body frame
   double mass;
   double *phi;           // (3 * nmode) modal shape at the pin node, sled frame, or NULL
@@ -282,8 +285,8 @@ static Sled* sled_parse(const mjModel* m, int inst) {
     sl->slide_jnt = ja;
     sl->slide_dof = m->jnt_dofadr[ja];
     sl->yaw_jnt = ja + 1;
-    sl->pitch_jnt = m->body_jntadr[pin];
-    sl->pitch_dof = m->jnt_dofadr[sl->pitch_jnt];
+    sl->pin_jnt = m->body_jntadr[pin];
+    sl->pin_dof = m->jnt_dofadr[sl->pin_jnt];
   }
   free(rails); free(sleds);
   if (name_ids(m, cfg(m, inst, "sleds"), mjOBJ_BODY, s->sled_body, 2) != 2) { sled_free(s); return NULL; }
@@ -645,9 +648,9 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, Slider* sl,
   mj_objectVelocity(m, d, mjOBJ_BODY, sl->body, vel, 0);  // [rot lin] at the body origin, world frame
   double p0[NPT][3], Jh[NPT][3], vo[NPT][3];
   const double* Js = d->xaxis + 3 * sl->slide_jnt;
-  const double* axh = d->xaxis + 3 * sl->pitch_jnt;
-  const double* anh = d->xanchor + 3 * sl->pitch_jnt;
-  double s_dot0 = d->qvel[sl->slide_dof], h_dot0 = d->qvel[sl->pitch_dof];
+  const double* axh = d->xaxis + 3 * sl->pin_jnt;
+  const double* anh = d->xanchor + 3 * sl->pin_jnt;
+  double s_dot0 = d->qvel[sl->slide_dof], h_dot0 = d->qvel[sl->pin_dof];
   const int r = sl->rail;
   const double yc = s->rail_y[r], zc = s->rail_z[r];
   double pen_pred = 0.0;
@@ -681,7 +684,7 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, Slider* sl,
     }
   }
   double Mss = d->M[m->M_rowadr[sl->slide_dof] + m->M_rownnz[sl->slide_dof] - 1];
-  double Mhh = d->M[m->M_rowadr[sl->pitch_dof] + m->M_rownnz[sl->pitch_dof] - 1];
+  double Mhh = d->M[m->M_rowadr[sl->pin_dof] + m->M_rownnz[sl->pin_dof] - 1];
   const int N = substep_count(s, pen_pred, Mss);
   const double h = s->dt / N;
   double grav_s = -sl->mass * s->grav * Js[2];
@@ -902,7 +905,7 @@ static void sled_advance(const mjModel* m, mjData* d, int inst) {
   for (int i = 0; i < s->nslider; i++) {
     Slider* sl = &s->sl[i];
     d->qpos[m->jnt_qposadr[sl->slide_jnt]] += sl->corr_s;
-    d->qpos[m->jnt_qposadr[sl->pitch_jnt]] += sl->corr_h;
+    d->qpos[m->jnt_qposadr[sl->pin_jnt]] += sl->corr_h;
     sl->corr_s = sl->corr_h = 0;
   }
 }
