@@ -149,7 +149,7 @@ def test_rest_state_sits_at_the_static_penetration(raw_reference):
     m = mdl.build(s).spec.compile()
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
-    mujoco.mj_step(m, d, nstep=20000)   # 0.2 s at rest
+    mujoco.mj_step(m, d, nstep=20000)   # 20000 steps at rest
     g = s.environment.gravity
     nf = len(contact.SLIDER_FIELDS)
     total = 0.0

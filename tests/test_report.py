@@ -78,7 +78,7 @@ def test_example_api_outputs(api_run):
     assert summary["scenario"] == "paper_sled"
     assert summary["partial"] is False and summary["error"] is None
     assert summary["duration_s"] == pytest.approx(0.2, abs=1e-9)
-    assert summary["dt_s"] == pytest.approx(1e-5)
+    assert summary["dt_s"] == pytest.approx(rs.load(ROOT / SCENARIO).run.dt)
     assert summary["filter"] == "CFC60"
     assert summary["reference_accelerometer"] == "ref"
     assert set(summary["accelerometers"]) == {"ref", "product_mid", "payload"}
@@ -238,18 +238,19 @@ def test_compare_scaled_record(api_run, tmp_path):
 
 
 def test_compare_units_rates_and_overlap(api_run, tmp_path):
-    """m/s² and ms columns, half the run's rate, a shorter window: compared on the overlap at 10 kHz."""
+    """m/s² and ms columns, half the run's rate, a shorter window: compared on the overlap at fs/2."""
     out, _ = api_run
     ts = report.read_timeseries(out / "timeseries.csv")
     t, x = ts["time"], ts["accel.ref.longitudinal"]
-    sel = slice(1000, 3601, 2)                       # 0.05 … 0.18 s at 10 kHz
+    fs = rs.load(ROOT / SCENARIO).run.output_rate
+    sel = slice(round(0.05 * fs), round(0.18 * fs) + 1, 2)     # 0.05 … 0.18 s at fs/2
     meas = _write_measured(tmp_path / "m.csv", 1e3 * t[sel], {"long_mps2": signals.G0 * x[sel]},
                            header_time="time_ms")
     doc = compare.compare_run(out, meas, out_dir=tmp_path)
     tb = doc["time_base"]
     assert tb["start_s"] == pytest.approx(0.05, abs=1e-9) and tb["end_s"] == pytest.approx(0.18, abs=1e-9)
-    assert doc["rates_hz"]["common"] == pytest.approx(10_000.0, rel=1e-9)
-    assert tb["samples"] == 1301
+    assert doc["rates_hz"]["common"] == pytest.approx(fs / 2, rel=1e-9)
+    assert tb["samples"] == round(0.13 * fs / 2) + 1
     e = doc["channels"]["long"]
     assert e["run_channel"] == "accel.ref.longitudinal" and e["measured_unit"] == "mps2"
     # the same physical record (converted from m/s², decimated): nearly perfect agreement
@@ -460,7 +461,7 @@ def test_interrupted_run_writes_partial_outputs(tmp_path, monkeypatch):
     monkeypatch.undo()
     summary, ts = _check_partial(tmp_path, result)
     assert "interrupted" in summary["error"]
-    assert ts["time"].size == 401 and ts["time"][-1] == pytest.approx(400 * 5e-5)
+    assert ts["time"].size == 401 and ts["time"][-1] == pytest.approx(400 / rs.load(ROOT / SCENARIO).run.output_rate)
 
 
 def test_interrupted_run_names_the_time_reached(tmp_path, monkeypatch):
