@@ -289,6 +289,8 @@ class ReferenceLaw:
         if self.revise:
             rv = _numbers(cfg["revise"])
             self.rk, self.rc, self.rnodes, self.revise_theoretical = float(rv[0]), float(rv[1]), int(rv[2]), int(rv[3])
+            self.tzb = np.stack([_numbers(cfg["zb_left"]), _numbers(cfg["zb_right"])])
+            self.tdzb = np.stack([_numbers(cfg["dzb_left"]), _numbers(cfg["dzb_right"])])
             cv = _numbers(cfg["revise_curve"]).reshape(-1, 2)
             self.curve_v, self.curve_d = cv[:, 0].copy(), cv[:, 1].copy()
         self.outputs = None   # outputs of the last installed-callback evaluation
@@ -420,11 +422,11 @@ class ReferenceLaw:
         rail = np.broadcast_to(self.rail[:, None], (ns, K))
         yc, zc = self.rail_y[rail], self.rail_z[rail]
 
-        zr, dzr, off = self._rail(self.tz, self.tdz, rail, p0[..., 0])
+        # revise: the shoe edges meet the rail's base level (its long waves); the rest acts via the nodes
+        tz, tdz = (self.tzb, self.tdzb) if self.revise else (self.tz, self.tdz)
+        zr, dzr, off = self._rail(tz, tdz, rail, p0[..., 0])
         ddzr0 = self._curv
         offtrack |= off.any(axis=1)
-        if self.revise:   # the shoe edges meet the base level; the irregularity acts through the revise nodes
-            zr, dzr, ddzr0 = np.zeros_like(zr), np.zeros_like(dzr), np.zeros_like(ddzr0)
         linear = self.rail_in_substeps == "linearised"
         zr0, dzr0 = zr + zc, dzr
         dtop = zr + zc - p0[..., 2]
@@ -461,10 +463,8 @@ class ReferenceLaw:
             if linear:   # step-start height and slope, extrapolated along the point's travel
                 dxk = p[..., 0] - p0[..., 0]
                 zr, dzr = zr0 + (dzr0 + 0.5 * ddzr0 * dxk) * dxk, dzr0 + ddzr0 * dxk
-            elif self.revise:
-                zr, dzr = zc + 0.0 * p[..., 0], np.zeros_like(p[..., 0])
             else:
-                zr, dzr, _ = self._rail(self.tz, self.tdz, rail, p[..., 0])
+                zr, dzr, _ = self._rail(tz, tdz, rail, p[..., 0])
                 zr = zr + zc
             dtop_n, rtop_n = zr - p[..., 2], dzr * v[..., 0] - v[..., 2]
             dhook_n = -dtop_n - self.vclear
@@ -574,8 +574,10 @@ class ReferenceLaw:
         vx, vz = v[..., 0], v[..., 2]
         rail = np.broadcast_to(self.rail[:, None], (ns, n))
         ir, dir_, off = self._rail(self.tz, self.tdz, rail, p[..., 0])
+        zb, dzb, _ = self._rail(self.tzb, self.tdzb, rail, p[..., 0])
+        ir, dir_ = ir - zb, dir_ - dzb          # irregularity above the base level, and its slope
         mode = "theoretical" if self.revise_theoretical else "revised"
-        delta = rv.deformation(p[..., 2] - self.rail_z[rail], ir, dir_, vx, vz, self.curve_v, self.curve_d, mode)
+        delta = rv.deformation(p[..., 2] - self.rail_z[rail] - zb, ir, dir_, vx, vz, self.curve_v, self.curve_d, mode)
         f = rv.node_force(delta, dir_, vx, vz, self.rk, self.rc)
         fx = -self._mu(vx) * f
         F = np.stack([fx, np.zeros_like(f), f], axis=-1)

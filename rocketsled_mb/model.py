@@ -87,6 +87,16 @@ def rail_profile(s: Scenario) -> track.RailProfile:
     return track.RailProfile(x0=prof.x0, dx=prof.dx, **arrays)
 
 
+def base_level(z: np.ndarray, dx: float, wavelength: float) -> tuple[np.ndarray, np.ndarray]:
+    """A rail's base level for the revise model: its profile z (n,) [m] on the grid dx [m] smoothed by a
+    Gaussian of σ = wavelength/(2π) (waves of that length keep e^-1/2 of their amplitude, shorter ones
+    vanish), and its slope [-] from the derivative of the same Gaussian."""
+    from scipy.ndimage import gaussian_filter1d
+    sigma = wavelength / (2 * math.pi) / dx
+    return (gaussian_filter1d(z, sigma, mode="nearest"),
+            gaussian_filter1d(z, sigma, order=1, mode="nearest") / dx)
+
+
 def revise_curve(s: Scenario) -> tuple[np.ndarray, np.ndarray]:
     """Impact velocity [m/s] -> deformation [m] table of the revise contact model (CSV with units in
     the header: velocity_mps|velocity_mmps, deformation_m|deformation_mm)."""
@@ -361,6 +371,9 @@ def build(s: Scenario, modal_basis=None) -> Built:
         config["revise"] = _fmt([s.contact.revise_stiffness / per_node, s.contact.revise_damping / per_node,
                                  s.contact.revise_nodes, 1 if s.contact.revise_mode == "theoretical" else 0])
         config["revise_curve"] = _fmt(np.column_stack([vel, dfm]))
+        for rail in ("left", "right"):
+            zb, dzb = base_level(getattr(prof, f"z_{rail}"), prof.dx, s.contact.revise_base_wavelength)
+            config[f"zb_{rail}"], config[f"dzb_{rail}"] = _fmt(zb), _fmt(dzb)
     drags, tables = [], []
     for sled in SLEDS:
         law = drag_law(s, sled)

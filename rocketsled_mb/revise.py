@@ -152,8 +152,9 @@ def shoe_revise(rear, front, v_rear, v_front, base_z, irregularity_at, nodes, k_
 
     Nodes are evenly spaced between the rear and front edge points at node_fractions(nodes); on a
     rigid shoe their positions and velocities are the same affine combination of the edge points'.
-    irregularity_at(x) -> (r, r') is the rail's irregularity and slope at track positions x (arrays);
-    base_z the rail's base level [m]; friction = (μs, μd, vs, vd).
+    irregularity_at(x) -> (r, r') is the rail's irregularity above its base level and its slope at
+    track positions x (arrays); base_z the base level [m]: a number, or base_z(x) -> heights;
+    friction = (μs, μd, vs, vd).
     """
     w = node_fractions(nodes)[:, None]
     rear, front = np.asarray(rear, float), np.asarray(front, float)
@@ -161,7 +162,8 @@ def shoe_revise(rear, front, v_rear, v_front, base_z, irregularity_at, nodes, k_
     p = rear + (front - rear) * w
     v = v_rear + (v_front - v_rear) * w
     r, dr = irregularity_at(p[:, 0])
-    delta = deformation(p[:, 2] - base_z, r, dr, v[:, 0], v[:, 2], curve_velocity, curve_deformation, mode)
+    zb = base_z(p[:, 0]) if callable(base_z) else base_z
+    delta = deformation(p[:, 2] - zb, r, dr, v[:, 0], v[:, 2], curve_velocity, curve_deformation, mode)
     fn = node_force(delta, dr, v[:, 0], v[:, 2], k_node, c_node)
     fx = node_friction(fn, v[:, 0], *friction)
     carrying = fn > 0

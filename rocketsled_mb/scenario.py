@@ -101,6 +101,8 @@ class Contact:
     revise_nodes: int = opt(60)
     revise_curve: str = opt("", doc="CSV impact velocity -> deformation (velocity_mps, deformation_m)")
     revise_mode: str = opt("revised", choices=("revised", "theoretical"))
+    revise_base_wavelength: float = q("m", 20.0, positive=True,
+                                      doc="the rail's base level: its waves longer than this, which the shoes follow")
 
 
 @dataclass(frozen=True, kw_only=True)

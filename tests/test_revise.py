@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from conftest import MODELS, REFERENCE, ROOT
-from rocketsled_mb import api, contact, model as mdl, revise as rv, signals
+from rocketsled_mb import track, api, contact, model as mdl, revise as rv, signals
 
 REVISE = MODELS / "paper_sled_revise.toml"
 SLIDER_OUT = len(contact.SLIDER_FIELDS)
@@ -195,9 +195,25 @@ def _sliders():
     return [f"{sl}/slider_{c}" for sl in mdl.SLEDS for c in mdl.CORNERS]
 
 
+def _base_profile(built, s):
+    """The rails' base level the revise model measures the irregularity from (model.base_level), as a profile."""
+    prof = built.profile
+    zl, dzl = mdl.base_level(prof.z_left, prof.dx, s.contact.revise_base_wavelength)
+    zr, dzr = mdl.base_level(prof.z_right, prof.dx, s.contact.revise_base_wavelength)
+    zero = np.zeros_like(zl)
+    return track.RailProfile(x0=prof.x0, dx=prof.dx, z_left=zl, z_right=zr, y_left=zero, y_right=zero,
+                             dz_left=dzl, dz_right=dzr, dy_left=zero, dy_right=zero)
+
+
 def _numpy_method(m, d, built, s):
     """The revise method on every shoe from MuJoCo site kinematics: [(ShoeRevise, theoretical, real) per slipper]."""
     c = s.contact
+    base = _base_profile(built, s)
+
+    def above_base(rail, x):
+        r, dr = built.profile.evaluate(rail, "z", x)
+        zb, dzb = base.evaluate(rail, "z", x)
+        return r - zb, dr - dzb
     k_n, c_n = rv.per_node(c.revise_stiffness, c.revise_nodes), rv.per_node(c.revise_damping, c.revise_nodes)
     cv, cd = mdl.revise_curve(s)
     out = []
@@ -210,14 +226,15 @@ def _numpy_method(m, d, built, s):
             ps.append(d.site_xpos[sid].copy())
             vs.append(vel[3:].copy())
         rail = "left" if name.endswith(("_lf", "_lb")) else "right"
-        shoe = rv.shoe_revise(ps[0], ps[1], vs[0], vs[1], 0.0, lambda x, rail=rail: built.profile.evaluate(rail, "z", x),
+        shoe = rv.shoe_revise(ps[0], ps[1], vs[0], vs[1], lambda x, rail=rail: base.evaluate(rail, "z", x)[0],
+                              lambda x, rail=rail: above_base(rail, x),
                               c.revise_nodes, k_n, c_n, cv, cd, mode=c.revise_mode,
                               friction=(c.mu_static, c.mu_dynamic, c.v_stiction, c.v_friction))
         w = rv.node_fractions(c.revise_nodes)[:, None]
         p = ps[0] + (ps[1] - ps[0]) * w
         v = vs[0] + (vs[1] - vs[0]) * w
-        r, dr = built.profile.evaluate(rail, "z", p[:, 0])
-        theo = rv.theoretical_deformation(p[:, 2], r)
+        r, dr = above_base(rail, p[:, 0])
+        theo = rv.theoretical_deformation(p[:, 2] - base.evaluate(rail, "z", p[:, 0])[0], r)
         real = rv.real_deformation(rv.impact_velocity(dr, v[:, 0], v[:, 2]), cv, cd)
         out.append((shoe, theo, real))
     return out
@@ -284,7 +301,7 @@ def test_twin_matches_plugin_in_revise_mode(mode):
     d = mujoco.MjData(m)
     rng = np.random.default_rng(77 + len(mode))
     active = 0
-    for k, (x, v, off) in enumerate(_cases(rng, 16, built.profile)):
+    for k, (x, v, off) in enumerate(_cases(rng, 24, built.profile)):
         _random_state(m, d, built, s, rng, x, v, off, scale=1.0 + 2.0 * (k % 2))
         d.time = rng.uniform(0.0, 1.9)
         out = _assert_twin_matches(m, d, law, what=f"{mode} case {k}")

@@ -106,6 +106,7 @@ typedef struct {
   double rk, rc;         // per node stiffness [N/m] and damping [N s/m]
   int ncurve;
   double *cv, *cd;       // impact velocity [m/s] -> deformation [m] table
+  double *zb[2], *dzb[2];// the rails' base level (their long waves, followed by the shoes) on the track grid
 } Sled;
 
 static const char* ATTRS[] = {
@@ -118,7 +119,7 @@ static const char* ATTRS[] = {
   "sliders", "slider_rail", "slider_sled", "point_x", "shoe_z", "sleds",
   "bumpers", "thrust", "thrust_breaks", "thrust_coef", "thrust_equivalent",
   "drag", "drag_table", "modes", "phi_sliders", "phi_thrust", "phi_bumpers", "phi_drag",
-  "contact_model", "revise", "revise_curve",
+  "contact_model", "revise", "revise_curve", "zb_left", "dzb_left", "zb_right", "dzb_right",
 };
 #define NATTR ((int)(sizeof(ATTRS) / sizeof(ATTRS[0])))
 
@@ -190,6 +191,7 @@ static void sled_free(Sled* s) {
   for (int i = 0; i < s->ndrag; i++) { free(s->dr[i].vtab); free(s->dr[i].ftab); free(s->dr[i].phi); }
   free(s->breaks); free(s->coef); free(s->thrust_phi); free(s->modes.mode_dof);
   free(s->cv); free(s->cd);
+  for (int r = 0; r < 2; r++) { free(s->zb[r]); free(s->dzb[r]); }
   free(s);
 }
 
@@ -251,6 +253,18 @@ static Sled* sled_parse(const mjModel* m, int inst) {
     }
   }
   s->ntrack = n0;
+  if (s->revise) {
+    const char* bk[2][2] = {{"zb_left", "dzb_left"}, {"zb_right", "dzb_right"}};
+    for (int r = 0; r < 2; r++) {
+      int n1 = parse_numbers(cfg(m, inst, bk[r][0]), &s->zb[r]);
+      int n2 = parse_numbers(cfg(m, inst, bk[r][1]), &s->dzb[r]);
+      if (n1 != s->ntrack || n2 != s->ntrack) {
+        mju_warning("rocketsled.sled: base-level tables have %d/%d points, expected %d", n1, n2, s->ntrack);
+        sled_free(s);
+        return NULL;
+      }
+    }
+  }
 
   // sliders
   int ids[MAXSLIDER * 4];
@@ -665,8 +679,9 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, Slider* sl,
     cross3(axh, rr, Jh[k]);
     for (int c = 0; c < 3; c++) vo[k][c] = v0[c] - Js[c] * s_dot0 - Jh[k][c] * h_dot0;
     double zr, dzr;
-    offtrack |= rail_eval2(s, s->z[r], s->dz[r], p0[k][0], &zr, &dzr, &ddzr0[k]);
-    if (s->revise) zr = dzr = ddzr0[k] = 0.0;  // the shoe edges meet the base level; irregularity via the nodes
+    // revise: the shoe edges meet the rail's base level (its long waves); the rest acts via the nodes
+    if (s->revise) offtrack |= rail_eval2(s, s->zb[r], s->dzb[r], p0[k][0], &zr, &dzr, &ddzr0[k]);
+    else offtrack |= rail_eval2(s, s->z[r], s->dz[r], p0[k][0], &zr, &dzr, &ddzr0[k]);
     zr0[k] = zr + zc;
     dzr0[k] = dzr;
     double dtop = zr + zc - p0[k][2], rtop = dzr * v0[0] - v0[2];
@@ -756,9 +771,12 @@ static int slider_forces(const mjModel* m, mjData* d, const Sled* s, Slider* sl,
       double p[3] = {xb[0] + rr[0], xb[1] + rr[1], xb[2] + rr[2]};
       cross3(vel, rr, w);
       double vx = vel[3] + w[0], vz = vel[5] + w[2];
-      double ir, dir;
+      double ir, dir, zb, dzb;
       offtrack |= rail_eval(s, s->z[r], s->dz[r], p[0], &ir, &dir);
-      double delta = revise_deformation(s, p[2] - zc, ir, dir, vx, vz);
+      rail_eval(s, s->zb[r], s->dzb[r], p[0], &zb, &dzb);
+      ir -= zb;     // irregularity above the base level, and its slope
+      dir -= dzb;
+      double delta = revise_deformation(s, p[2] - zc - zb, ir, dir, vx, vz);
       if (delta <= 0) continue;
       double f = s->rk * delta + s->rc * (dir * vx - vz);
       if (f <= 0) continue;
