@@ -338,3 +338,21 @@ def test_bad_csv_inputs(tmp_path):
     text = _write(tmp_path / "text.csv", "x_m,z_left_m,z_right_m\n" + good + "6,abc,0\n")
     with pytest.raises(InputError, match="row 8 column z_left"):
         track.read_profile_csv(text)
+
+
+def test_track_command_writes_profile_and_psd(tmp_path):
+    """`rocketsled track` with and without a scenario: profile.csv with the documented header, psd.png."""
+    from pathlib import Path
+
+    from rocketsled_mb import cli
+    out = tmp_path / "spec"
+    assert cli.main(["track", "--spectrum", "fra5", "--length", "500", "--seed", "3", "--out", str(out)]) == 0
+    header = (out / "profile.csv").read_text().splitlines()[0]
+    assert header == "x_m,z_left_m,z_right_m,y_left_m,y_right_m"
+    assert (out / "psd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ref = Path(__file__).resolve().parents[1] / "models" / "paper_sled.toml"
+    out2 = tmp_path / "scen"
+    assert cli.main(["track", str(ref), "--set", "track.seed=3", "--out", str(out2)]) == 0
+    back = track.read_profile_csv(out2 / "profile.csv")
+    assert back.z_left.size > 1000 and np.any(back.z_left != 0)
+    assert cli.main(["track", "--spectrum", "fra9", "--out", str(tmp_path / "bad")]) == 2
