@@ -48,6 +48,17 @@ def _float_tuple(values, field: str, expected: str) -> tuple[float, ...]:
     return tuple(float(x) for x in arr)
 
 
+def _columns(obj, where: str, xname: str, yname: str, xwhat: str, ywhat: str):
+    """A two-column table given as attributes xname, yname of obj: tuples of floats, >= 2 rows, equal length."""
+    x = _float_tuple(getattr(obj, xname), f"{where}.{xname}", f"a 1-D sequence of {xwhat}")
+    y = _float_tuple(getattr(obj, yname), f"{where}.{yname}", f"a 1-D sequence of {ywhat}")
+    if len(x) < 2:
+        raise InputError(f"{where}.{xname}", getattr(obj, xname), "at least 2 points")
+    if len(y) != len(x):
+        raise InputError(f"{where}.{yname}", getattr(obj, yname), f"{len(x)} values, as many as {xname}")
+    return x, y
+
+
 def _finite_scalar(value, field: str, expected: str) -> float:
     try:
         x = float(value)
@@ -74,12 +85,7 @@ class Motor:
     where: InitVar[str] = "motor"
 
     def __post_init__(self, where: str) -> None:
-        t = _float_tuple(self.time_s, f"{where}.time_s", "a 1-D sequence of times [s]")
-        f = _float_tuple(self.thrust_n, f"{where}.thrust_n", "a 1-D sequence of thrusts [N]")
-        if len(t) < 2:
-            raise InputError(f"{where}.time_s", self.time_s, "at least 2 points")
-        if len(f) != len(t):
-            raise InputError(f"{where}.thrust_n", self.thrust_n, f"{len(t)} values, as many as time_s")
+        t, f = _columns(self, where, "time_s", "thrust_n", "times [s]", "thrusts [N]")
         ta, fa = np.array(t), np.array(f)
         if not np.all(np.isfinite(ta)):
             raise InputError(f"{where}.time_s", self.time_s, "finite times")
@@ -314,12 +320,7 @@ class DragLaw:
         for attr in ("speed_mps", "force_n"):
             if getattr(self, attr) is None:
                 raise InputError(f"{where}.{attr}", None, "a table (given with the other column)")
-        v = _float_tuple(self.speed_mps, f"{where}.speed_mps", "a 1-D sequence of speeds [m/s]")
-        f = _float_tuple(self.force_n, f"{where}.force_n", "a 1-D sequence of forces [N]")
-        if len(v) < 2:
-            raise InputError(f"{where}.speed_mps", self.speed_mps, "at least 2 points")
-        if len(f) != len(v):
-            raise InputError(f"{where}.force_n", self.force_n, f"{len(v)} values, as many as speed_mps")
+        v, f = _columns(self, where, "speed_mps", "force_n", "speeds [m/s]", "forces [N]")
         va, fa = np.array(v), np.array(f)
         if not np.all(np.isfinite(va)) or va[0] < 0 or not np.all(np.diff(va) > 0):
             raise InputError(f"{where}.speed_mps", self.speed_mps, "finite speeds >= 0, strictly increasing")

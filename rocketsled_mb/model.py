@@ -26,7 +26,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from rocketsled_mb import loads, native, track
+from rocketsled_mb import contact, loads, native, track
 from rocketsled_mb.errors import InputError
 from rocketsled_mb.scenario import Scenario, resolve_path
 
@@ -169,7 +169,7 @@ def _box_inertia(m, a, b, c):
     return [m * (b * b + c * c) / 12, m * (a * a + c * c) / 12, m * (a * a + b * b) / 12]
 
 
-def _static_state(s: Scenario):
+def static_state(s: Scenario):
     """Per sled and corner: spring compression s [m] and penetration delta [m] at rest (flat rail)."""
     g = s.environment.gravity
     out = {}
@@ -189,7 +189,8 @@ def _static_state(s: Scenario):
             if w <= 0:
                 raise InputError(f"{sled}.com", b.com, "a centre of mass between the back and front slippers")
             comp = w / s.slipper.compliance_stiffness
-            pen = ((w + ms * g) / CONTACT_POINTS / s.contact.stiffness) ** (1.0 / s.contact.exponent)
+            pen = float(contact.static_penetration(w + ms * g, s.contact.stiffness, s.contact.exponent,
+                                                   points=CONTACT_POINTS))
             out[(sled, c)] = (comp, pen)
     return out
 
@@ -244,7 +245,7 @@ def build(s: Scenario, modal_basis=None) -> Built:
 
     sl = s.slipper
     ms, mp = slipper_mass(s), pin_mass(s)
-    static = _static_state(s)
+    static = static_state(s)
     for sled in SLEDS:
         b = getattr(s, sled)
         body = wb.add_body(name=sled, pos=[0, 0, 0])
@@ -425,10 +426,6 @@ def build(s: Scenario, modal_basis=None) -> Built:
     spec.add_key(name="rest", qpos=qpos.tolist(), time=0.0)
     return Built(spec=spec, profile=prof, thrust_breaks=breaks, thrust_coef=coef, modal=modal_basis,
                  initial_qpos=qpos)
-
-
-def compile_model(built: Built) -> mujoco.MjModel:
-    return built.spec.compile()
 
 
 def joint_map(s: Scenario) -> list[dict]:

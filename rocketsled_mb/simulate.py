@@ -16,10 +16,10 @@ import mujoco
 import numpy as np
 
 from rocketsled_mb import contact, model as mdl
+from rocketsled_mb.signals import G0
 from rocketsled_mb.errors import SimulationError
 from rocketsled_mb.scenario import Scenario
 
-G0 = 9.80665
 MAX_PENETRATION_M = 5e-3   # deeper than this (or 5x the rest penetration) is a wedged or broken model (REFERENCE §2)
 LEAVE_MARGIN_M = 5e-3      # a shoe this far above the rail top beyond its hook clearance has left the rail
 CHECK_BLOCK = 20           # samples per divergence check (1 ms at 20 kHz)
@@ -117,7 +117,7 @@ class Simulation:
         dz_adr = self.free_adr["driver"][0] + 2
         gap_idx = [i * len(contact.SLIDER_FIELDS) + 7 for i in range(nsl)]
         # bound from the law's static penetration (the metre reading sits ~7.5 mm deep at rest)
-        rest_pen = max(pen for _, pen in mdl._static_state(s).values())
+        rest_pen = max(pen for _, pen in mdl.static_state(s).values())
         pen_limit = max(MAX_PENETRATION_M, 5.0 * rest_pen)
         # above the rail top by more than the hook clearance plus a hook penetration past the bound
         leave_limit = s.slipper.vertical_clearance + max(LEAVE_MARGIN_M, pen_limit)

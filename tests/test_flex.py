@@ -24,6 +24,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from conftest import REFERENCE, parse_raw
+from test_modal import _rigid_fields_by_hand as rigid_fields_by_hand
 from rocketsled_mb import flex, flexout, modal, scenario
 from rocketsled_mb.errors import InputError
 from rocketsled_mb.simulate import Simulation, quat_to_mat
@@ -37,17 +38,6 @@ def adams_by_hand(f_hz: float) -> float:
     return 0.01 if f_hz < 100.0 else (0.10 if f_hz < 1000.0 else 1.0)
 
 
-def rigid_fields_by_hand(fe) -> np.ndarray:
-    """(6n, 6): unit translations x, y, z and small rotations about x, y, z (origin), 6 DOFs per node."""
-    n = fe.n_nodes
-    R = np.zeros((6 * n, 6))
-    for a in range(3):
-        R[a::6, a] = 1.0
-    x, y, z = fe.nodes.T
-    R[1::6, 3], R[2::6, 3], R[3::6, 3] = -z, y, 1.0
-    R[0::6, 4], R[2::6, 4], R[4::6, 4] = z, -x, 1.0
-    R[0::6, 5], R[1::6, 5], R[5::6, 5] = -y, x, 1.0
-    return R
 
 
 @pytest.fixture(scope="module")
